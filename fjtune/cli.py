@@ -1,0 +1,172 @@
+"""Command-line edge: ``python -m fjtune VERB +experiment=NAME [overrides] [-m]``.
+
+Every job's config is composed and validated before Hydra creates a directory, so bad input
+costs one line on stderr, exit code 2, and nothing written. Each verb is a function
+``run(cfg: Config, outdir: Path)``; errors inside jitted code come back as values (statuses) and
+only bad input raises, as :class:`FjtuneError`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import shutil
+import sys
+from pathlib import Path
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+SWEEPS_DIR = Path(__file__).resolve().parent.parent / "sweeps"
+
+VERBS = {
+    "simulate": "fjtune.sim.run:run",
+    "sweep": "fjtune.study.run:run",
+    "check": "fjtune.theory.run:run",
+    "tune": "fjtune.tune.run:run",
+    "report": "fjtune.report.run:run",
+}
+# Hydra flags that take a value (the value is not an override).
+_VALUED_FLAGS = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name",
+                 "-cn", "--config-dir", "-cd", "--experimental-rerun"}
+_INFO_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "--shell-completion", "-sc"}
+
+USAGE = f"usage: python -m fjtune {{{'|'.join(VERBS)}}} +experiment=NAME [key=value ...] [-m]"
+
+
+def _fail(msg: str) -> None:
+    print(f"fjtune: error: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _load(verb: str):
+    mod, fn = VERBS[verb].split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def _split(args: list[str]) -> tuple[list[str], bool, bool]:
+    """(overrides, multirun?, info-only?) from the arguments after the verb."""
+    overrides, multirun, info, skip = [], False, False, False
+    for a in args:
+        if skip:
+            skip = False
+        elif a in ("-m", "--multirun"):
+            multirun = True
+        elif a in _VALUED_FLAGS:
+            skip = True
+        elif a in _INFO_FLAGS or a.split("=")[0] in _INFO_FLAGS:
+            info = True
+        elif not a.startswith("-"):
+            overrides.append(a)
+    return overrides, multirun, info
+
+
+def _one_line(exc: BaseException) -> str:
+    """Hydra and OmegaConf messages folded to one line, without the stack-trace hint."""
+    parts = []
+    e: BaseException | None = exc
+    while e is not None:
+        parts.append(str(e))
+        e = e.__cause__ if e.__cause__ is not None else None
+    text = " ".join(p for p in parts if p)
+    text = text.replace("Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.", "")
+    return " ".join(text.split())
+
+
+def job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
+    """The override list of every job a (multi)run would launch."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    if not multirun:
+        return [overrides]
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def compose_jobs(verb: str, overrides: list[str], multirun: bool = False):
+    """Compose and validate every job's config; raise FjtuneError on the first bad one."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf, open_dict
+
+    from .config import register, validate
+    from .errors import FjtuneError
+
+    register()
+    GlobalHydra.instance().clear()
+    jobs = []
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
+            for ov in job_overrides(overrides, multirun):
+                cfg = compose("config", overrides=ov, return_hydra_config=True)
+                if OmegaConf.is_missing(cfg, "name"):
+                    from .experiments import names
+
+                    raise FjtuneError("+experiment", None, f"required: one of {', '.join(names())}")
+                HydraConfig.instance().set_config(cfg)  # lets ${hydra:...} resolve
+                out = cfg.hydra.sweep.dir if multirun else cfg.hydra.run.dir
+                with open_dict(cfg):
+                    del cfg["hydra"]
+                c = validate(cfg)
+                check = getattr(importlib.import_module(VERBS[verb].split(":")[0]), "validate", None)
+                if check is not None:
+                    check(c)
+                jobs.append((c, Path(str(out))))
+    except FjtuneError:
+        raise
+    except Exception as exc:  # Hydra / OmegaConf composition errors: one line
+        raise FjtuneError("overrides", " ".join(overrides), _one_line(exc)) from None
+    finally:
+        GlobalHydra.instance().clear()
+    for _, out in jobs:
+        _check_writable(out)
+    return jobs
+
+
+def _check_writable(out: Path) -> None:
+    from .errors import FjtuneError
+
+    p = out.resolve()
+    while not p.exists():
+        p = p.parent
+    if not (p.is_dir() and os.access(p, os.W_OK | os.X_OK)):
+        raise FjtuneError("hydra.run.dir", str(out), f"not writable ({p} is not a writable directory)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in VERBS:
+        _fail(f"verb={argv[0] if argv else None!r}: must be one of {', '.join(VERBS)}. {USAGE}")
+    verb, rest = argv[0], argv[1:]
+    overrides, multirun, info = _split(rest)
+    from .errors import FjtuneError
+
+    if not info:
+        try:
+            compose_jobs(verb, overrides, multirun)
+        except FjtuneError as e:
+            _fail(str(e))
+    _hydra_main(verb, rest)
+
+
+def _hydra_main(verb: str, rest: list[str]) -> None:
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+
+    from .config import register, validate
+    from .errors import FjtuneError
+
+    register()
+    run = _load(verb)
+
+    @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=None)
+    def task(cfg) -> None:
+        out = Path(HydraConfig.get().runtime.output_dir)
+        try:
+            run(validate(cfg), out)
+        except FjtuneError as e:
+            shutil.rmtree(out, ignore_errors=True)  # nothing half-written
+            _fail(str(e))
+
+    sys.argv = [f"fjtune-{verb}", *rest, f"hydra.job.name={verb}"]
+    task()

@@ -1,0 +1,150 @@
+"""The n-link flexible-joint plant, eqs. (1)-(2).
+
+    M(t,q1) q1'' + C(t,q1,q1') q1' + G(t,q1) + H1(x(t-tau1)) = K(t)(q2 - q1) + d1
+    J(t) q2''    + B(t) q2'        + K(t)(q2 - q1) + H2(x(t-tau2)) = u + d2
+
+A :class:`Plant` holds only functions of the physical-parameter vector ``theta``; the numbers
+(nominal values, perturbations, delays, scales) travel separately in :class:`PlantParams`, so a
+batch may differ in every number without recompiling. C is derived from M by Christoffel
+symbols, so property P2 (M' - 2C skew-symmetric at fixed theta) holds by construction.
+
+Disturbances are split into a smooth part and switching signals: ``d1(x, s1, s2, sw, coef)``
+takes the signs of the link and actuator velocities and the square wave as explicit inputs and
+must be affine in them. The integrator uses this to place each switch inside its step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+Vector = Float[Array, " n"]
+Matrix = Float[Array, "n n"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PlantParams:
+    """Every number of one plant instance; all leaves are dynamic (batchable)."""
+
+    theta0: Float[Array, " p"]  # nominal physical parameters (known to the controller)
+    pert_amp: Float[Array, " p"]  # theta(t) = theta0 + s_p * amp * sin(freq t + phase)
+    pert_freq: Float[Array, " p"]
+    pert_phase: Float[Array, " p"]
+    dist_coef: Float[Array, " c"]  # coefficients of d1, d2 (robot-specific layout)
+    tau: Float[Array, "2"]  # (tau1, tau2)
+    scales: Float[Array, "3"]  # perturbation, delayed-term, disturbance scales
+
+    def replace(self, **kw) -> PlantParams:
+        return dataclasses.replace(self, **kw)
+
+
+@dataclasses.dataclass(frozen=True)
+class Plant:
+    """Structure of an n-link flexible-joint robot: functions only, hashable, static under jit.
+
+    ``inertia(q, theta) -> M``, ``gravity(q, theta) -> G``; ``stiffness``, ``actuator_inertia``,
+    ``damping`` map theta to the diagonals of K, J, B. ``h1(q1, q1d)`` and
+    ``h2(q1, q1d, q2, q2d)`` take delayed states. ``d1``, ``d2`` take
+    ``(q1d, q2d, s1, s2, sw, coef)``: velocities, velocity signs, square wave, coefficients.
+    """
+
+    n: int
+    param_names: tuple[str, ...]
+    inertia: Callable[[Vector, Array], Matrix]
+    gravity: Callable[[Vector, Array], Vector]
+    stiffness: Callable[[Array], Vector]
+    actuator_inertia: Callable[[Array], Vector]
+    damping: Callable[[Array], Vector]
+    h1: Callable[..., Vector]
+    h2: Callable[..., Vector]
+    d1: Callable[..., Vector]
+    d2: Callable[..., Vector]
+    square_wave_freq: float = 2.0  # sw = sgn(sin(w t)); switches at t = k pi / w
+
+    # -- parameters -------------------------------------------------------------------------
+    def theta(self, t, p: PlantParams) -> Array:
+        """Perturbed physical parameters at time t (assumptions A1, A2)."""
+        return p.theta0 + p.scales[0] * p.pert_amp * jnp.sin(p.pert_freq * t + p.pert_phase)
+
+    # -- link side ---------------------------------------------------------------------------
+    def coriolis(self, q: Vector, qd: Vector, theta: Array) -> Matrix:
+        """C(q, q') from M by Christoffel symbols of the first kind.
+
+        C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) q'_i.
+        """
+        dM = jax.jacfwd(self.inertia)(q, theta)  # dM[a, b, i] = dM_ab / dq_i
+        return 0.5 * (
+            jnp.einsum("kji,i->kj", dM, qd)
+            + jnp.einsum("kij,i->kj", dM, qd)
+            - jnp.einsum("ijk,i->kj", dM, qd)
+        )
+
+    def inertia_rate(self, q: Vector, qd: Vector, theta: Array) -> Matrix:
+        """dM/dt along q' at fixed theta (the M' of property P2)."""
+        return jax.jvp(lambda q_: self.inertia(q_, theta), (q,), (qd,))[1]
+
+    # -- closed-form pieces used by the integrator --------------------------------------------
+    def accelerations(self, t, x, u, x_tau1, x_tau2, modes, p: PlantParams):
+        """(q1'', q2'') of eqs. (1)-(2) for state x = [q1, q1', q2, q2'] and input u.
+
+        ``modes`` = (s1, s2, sw): the signs used for sgn(q1'), sgn(q2') and sgn(sin w t).
+        """
+        n = self.n
+        q1, q1d, q2, q2d = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
+        th = self.theta(t, p)
+        s_h, s_d = p.scales[1], p.scales[2]
+        s1, s2, sw = modes
+        M = self.inertia(q1, th)
+        C = self.coriolis(q1, q1d, th)
+        K = self.stiffness(th)
+        spring = K * (q2 - q1)
+        h1 = s_h * self.h1(x_tau1[:n], x_tau1[n : 2 * n])
+        h2 = s_h * self.h2(x_tau2[:n], x_tau2[n : 2 * n], x_tau2[2 * n : 3 * n], x_tau2[3 * n :])
+        d1 = s_d * self.d1(q1d, q2d, s1, s2, sw, p.dist_coef)
+        d2 = s_d * self.d2(q1d, q2d, s1, s2, sw, p.dist_coef)
+        q1dd = solve(M, -C @ q1d - self.gravity(q1, th) - h1 + spring + d1)
+        q2dd = (u + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)
+        return q1dd, q2dd
+
+    def switch_jump(self, t, x, modes, dmodes, p: PlantParams):
+        """Change of (q1'', q2'') when the switching inputs move by ``dmodes``.
+
+        Exact because d1, d2 are affine in the switching signals.
+        """
+        n = self.n
+        q1, q1d, q2d = x[:n], x[n : 2 * n], x[3 * n :]
+        th = self.theta(t, p)
+        moved = tuple(m + dm for m, dm in zip(modes, dmodes))
+        s_d = p.scales[2]
+        dd1 = s_d * (self.d1(q1d, q2d, *moved, p.dist_coef) - self.d1(q1d, q2d, *modes, p.dist_coef))
+        dd2 = s_d * (self.d2(q1d, q2d, *moved, p.dist_coef) - self.d2(q1d, q2d, *modes, p.dist_coef))
+        return solve(self.inertia(q1, th), dd1), dd2 / self.actuator_inertia(th)
+
+
+def solve(A: Matrix, b: Vector) -> Vector:
+    """A^-1 b for a small SPD matrix, by Gaussian elimination unrolled over the static size.
+
+    For the 1- and 2-link robots this lowers to a handful of fused elementwise operations,
+    where a batched LAPACK call would dominate the step on CPU.
+    """
+    n = b.shape[0]
+    if n == 1:
+        return b / A[0, 0]
+    rows = [[A[i, j] for j in range(n)] + [b[i]] for i in range(n)]
+    for k in range(n):
+        piv = rows[k][k]
+        for i in range(k + 1, n):
+            f = rows[i][k] / piv
+            rows[i] = [rows[i][j] - f * rows[k][j] for j in range(n + 1)]
+    sol = [None] * n
+    for i in reversed(range(n)):
+        acc = rows[i][n]
+        for j in range(i + 1, n):
+            acc = acc - rows[i][j] * sol[j]
+        sol[i] = acc / rows[i][i]
+    return jnp.stack(sol)

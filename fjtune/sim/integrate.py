@@ -1,0 +1,244 @@
+"""The closed loop as a fixed-step RK4 scan with a delay ring buffer and in-step switching.
+
+One member's run is a ``lax.scan``; a batch is its ``vmap``; :func:`run_batch` is jitted with
+only the plant, the controller and :class:`SimSettings` static, so new gains, delays, scales,
+initial states or references never recompile.
+
+Discontinuities. The Coulomb terms sgn(q1'), sgn(q2') and the square wave sgn(sin w t) are
+held at their value at the start of each step ("modes"). When a velocity changes sign, or the
+square wave switches, inside a step, the switching instant theta is located (a Newton solve on
+the step's cubic Hermite velocity; exactly for the square wave) and the state is corrected by
+the effect of the jump over the rest of the step: velocities by (1 - theta) h Delta, positions
+by ((1 - theta) h)^2 / 2 Delta, where Delta is the jump in acceleration (exact because d1, d2
+are affine in the switching signals). Blind stepping through the switches converges at first
+order; this keeps RK4's accuracy up to terms of order h^2 Delta per switch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from ..control.base import Controller, Nominal
+from ..model.plant import Plant
+from ..model.reference import RefSample, reference_sample
+from . import delay, metrics
+from .problem import SimParams, SimSettings
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Carry:
+    k: jax.Array  # grid index of the current time t = k dt
+    x: jax.Array  # plant state [q1, q1', q2, q2']
+    c: jax.Array  # controller's continuous state
+    z: object  # controller's discrete state
+    fx: jax.Array  # dx/dt at (t, x) with the current modes
+    fc: jax.Array  # dc/dt there
+    u: jax.Array  # input there
+    modes: tuple  # (sgn q1', sgn q2', square wave) held over the step
+    next_switch: jax.Array  # time of the square wave's next switch
+    buf: delay.DelayBuffer
+    acc: metrics.Accumulator
+    status: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoop:
+    plant: Plant
+    controller: Controller
+    settings: SimSettings
+
+    # -- pieces --------------------------------------------------------------------------
+    def nominal(self, p: SimParams) -> Nominal:
+        th0 = p.plant.theta0
+        pl = self.plant
+        return Nominal(K0=pl.stiffness(th0), J0=pl.actuator_inertia(th0), B0=pl.damping(th0))
+
+    def reference(self, p: SimParams, t) -> RefSample:
+        return reference_sample(self.plant, p.ref, p.plant.theta0, t)
+
+    def delayed(self, buf, p: SimParams, k, frac) -> tuple:
+        """x(t_k + frac dt - tau_j) for j = 1, 2 (both read at the same stage time)."""
+        dt = self.settings.dt
+        pos = k + frac - p.plant.tau / dt
+        return tuple(delay.read(buf, pos[j], k, dt) for j in range(2))
+
+    def derivatives(self, t, x, c, z, xd, modes, ref, nom, p: SimParams):
+        """(dx/dt, dc/dt, u) of the closed loop."""
+        n = self.plant.n
+        u, dc = self.controller.step(x[:n], x[2 * n : 3 * n], c, z, ref, p.gains, nom)
+        q1dd, q2dd = self.plant.accelerations(t, x, u, xd[0], xd[1], modes, p.plant)
+        dx = jnp.concatenate([x[n : 2 * n], q1dd, x[3 * n :], q2dd])
+        return dx, dc, u
+
+    def blind_modes(self, t, x):
+        """sgn of the velocities and of sin(w t) at this very point (sgn 0 = 0)."""
+        n = self.plant.n
+        return (jnp.sign(x[n : 2 * n]), jnp.sign(x[3 * n :]), jnp.sign(jnp.sin(self.plant.square_wave_freq * t)))
+
+    # -- t = 0 ---------------------------------------------------------------------------
+    def init(self, p: SimParams) -> Carry:
+        s, n = self.settings, self.plant.n
+        dtype = p.x0.dtype
+        nom = self.nominal(p)
+        ref0 = self.reference(p, jnp.zeros((), dtype))
+        x0 = p.x0
+        c0, z0 = self.controller.init(x0[:n], x0[2 * n : 3 * n], ref0, p.gains, p.eta0, p.sample_time)
+        xd = (x0, x0)  # constant history
+        zero = jnp.zeros(n, dtype)
+        # sgn(0) at t = 0: the sign the velocity takes as it leaves 0 (that of the acceleration
+        # computed with sgn(0) = 0); the square wave takes its value on (0, pi/w).
+        one = jnp.ones((), dtype)
+        a0, _, _ = self.derivatives(0.0, x0, c0, z0, xd, (zero, zero, one), ref0, nom, p)
+        v0 = jnp.concatenate([x0[n : 2 * n], x0[3 * n :]])
+        lean = jnp.concatenate([a0[n : 2 * n], a0[3 * n :]])
+        sv = jnp.where(v0 != 0, jnp.sign(v0), jnp.where(lean < 0, -1.0, 1.0)).astype(dtype)
+        modes = (sv[:n], sv[n:], one)
+        if s.switching == "blind":
+            modes = self.blind_modes(0.0, x0)
+        fx, fc, u = self.derivatives(0.0, x0, c0, z0, xd, modes, ref0, nom, p)
+        acc = metrics.update(metrics.start(dtype), x0[:n] - ref0.qr, u, s.settle_time <= 0)
+        return Carry(
+            k=jnp.zeros((), jnp.int32), x=x0, c=c0, z=z0, fx=fx, fc=fc, u=u, modes=modes,
+            next_switch=jnp.asarray(math.pi / self.plant.square_wave_freq, dtype),
+            buf=delay.init(x0, fx, s.buffer_len), acc=acc,
+            status=jnp.zeros((), jnp.int32),
+        )
+
+    # -- one step ------------------------------------------------------------------------
+    def step(self, carry: Carry, p: SimParams) -> tuple[Carry, RefSample]:
+        s, n = self.settings, self.plant.n
+        h = s.dt
+        k = carry.k
+        t = k * h
+        nom = self.nominal(p)
+        x, c, z, modes = carry.x, carry.c, carry.z, carry.modes
+        xd_half = self.delayed(carry.buf, p, k, 0.5)
+        xd_end = self.delayed(carry.buf, p, k, 1.0)
+        ref_half = self.reference(p, t + h / 2)
+        ref_end = self.reference(p, t + h)
+
+        def f(tt, xx, cc, xd, ref):
+            m = self.blind_modes(tt, xx) if s.switching == "blind" else modes
+            return self.derivatives(tt, xx, cc, z, xd, m, ref, nom, p)[:2]
+
+        k1x, k1c = carry.fx, carry.fc
+        k2x, k2c = f(t + h / 2, x + h / 2 * k1x, c + h / 2 * k1c, xd_half, ref_half)
+        k3x, k3c = f(t + h / 2, x + h / 2 * k2x, c + h / 2 * k2c, xd_half, ref_half)
+        k4x, k4c = f(t + h, x + h * k3x, c + h * k3c, xd_end, ref_end)
+        x_new = x + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        c_new = c + h / 6 * (k1c + 2 * k2c + 2 * k3c + k4c)
+
+        next_switch = carry.next_switch
+        if s.switching == "corrected":
+            x_new, modes, next_switch = self.place_switches(t, x, k1x, x_new, k4x, modes, next_switch, p)
+        k_new = k + 1
+        z_new = self.controller.sample(k_new, h, x_new[:n], x_new[2 * n : 3 * n], z, p.sample_time)
+        if s.switching == "blind":
+            modes = self.blind_modes(t + h, x_new)
+        fx, fc, u = self.derivatives(t + h, x_new, c_new, z_new, xd_end, modes, ref_end, nom, p)
+
+        # A member that leaves the threshold or turns non-finite stops where it was.
+        finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(c_new)) & jnp.all(jnp.isfinite(u))
+        big = jnp.linalg.norm(x_new) > s.divergence_threshold
+        alive = carry.status == metrics.OK
+        status = jnp.where(
+            alive & ~finite, metrics.NONFINITE, jnp.where(alive & big, metrics.DIVERGED, carry.status)
+        )
+        take = alive & finite & ~big
+        acc = metrics.update(carry.acc, x_new[:n] - ref_end.qr, u, (t + h) >= s.settle_time - 1e-9 * h)
+        sel = lambda new, old: jax.tree.map(lambda a, b: jnp.where(take, a, b), new, old)
+        new = Carry(
+            k=k_new, x=sel(x_new, x), c=sel(c_new, c), z=sel(z_new, z), fx=sel(fx, carry.fx),
+            fc=sel(fc, carry.fc), u=sel(u, carry.u), modes=sel(modes, carry.modes),
+            next_switch=sel(next_switch, carry.next_switch),
+            buf=delay.push(carry.buf, k_new, x_new, fx), acc=sel(acc, carry.acc), status=status,
+        )
+        return new, ref_end
+
+    def place_switches(self, t, x, fx0, x1, fx1, modes, next_switch, p: SimParams):
+        """Correct the frozen-mode step for switches inside it; returns (x1, modes, next_switch)."""
+        n, h = self.plant.n, self.settings.dt
+        vel = lambda a: jnp.concatenate([a[n : 2 * n], a[3 * n :]])
+        v0, a0, v1, a1 = vel(x), vel(fx0), vel(x1), vel(fx1)
+        mv = jnp.concatenate([modes[0], modes[1]])
+        crossed = (v1 * mv) < 0
+        theta_v = _hermite_root(v0, h * a0, v1, h * a1)
+        sw_crossed = next_switch <= t + h
+        theta_sw = jnp.clip((next_switch - t) / h, 0.0, 1.0)
+        rest_v = jnp.where(crossed, (1 - theta_v) * h, 0.0)
+        rest_sw = jnp.where(sw_crossed, (1 - theta_sw) * h, 0.0)
+        dv = -2 * mv  # change of each velocity sign
+        dsw = -2 * modes[2]
+
+        def jump(w_v, w_sw):
+            dm = ((dv * w_v)[:n], (dv * w_v)[n:], dsw * w_sw)
+            return self.plant.switch_jump(t + h, x1, modes, dm, p.plant)
+
+        dq1d, dq2d = jump(rest_v, rest_sw)  # velocity change over the rest of the step
+        dq1, dq2 = jump(rest_v**2 / 2, rest_sw**2 / 2)  # its integral: position change
+        x1 = x1 + jnp.concatenate([dq1, dq1d, dq2, dq2d])
+        mv = jnp.where(crossed, -mv, mv)
+        modes = (mv[:n], mv[n:], jnp.where(sw_crossed, -modes[2], modes[2]))
+        period = math.pi / self.plant.square_wave_freq
+        return x1, modes, jnp.where(sw_crossed, next_switch + period, next_switch)
+
+
+def _hermite_root(v0, d0, v1, d1, iters: int = 3):
+    """s in [0, 1] where the cubic Hermite through (v0, d0) and (v1, d1) vanishes (Newton)."""
+    s = jnp.clip(v0 / jnp.where(v0 == v1, 1.0, v0 - v1), 0.0, 1.0)
+    for _ in range(iters):
+        s2, s3 = s * s, s * s * s
+        val = (2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * d0 + (3 * s2 - 2 * s3) * v1 + (s3 - s2) * d1
+        der = (6 * s2 - 6 * s) * v0 + (3 * s2 - 4 * s + 1) * d0 + (6 * s - 6 * s2) * v1 + (3 * s2 - 2 * s) * d1
+        s = jnp.clip(s - val / jnp.where(der == 0, 1.0, der), 0.0, 1.0)
+    return s
+
+
+def _record(loop: ClosedLoop, carry: Carry, ref: RefSample) -> dict:
+    n = loop.plant.n
+    x = carry.x
+    return {
+        "q1": x[:n], "q1d": x[n : 2 * n], "q2": x[2 * n : 3 * n], "q2d": x[3 * n :],
+        "eta": carry.c, "u": carry.u, "qr": ref.qr,
+    }
+
+
+def run_one(loop: ClosedLoop, p: SimParams, save: bool):
+    """One member: (metrics dict, trajectory dict or None)."""
+    s = loop.settings
+    carry = loop.init(p)
+    stride, n_steps = s.save_stride, s.n_steps
+    n_blocks, rest = divmod(n_steps, stride)
+
+    def inner(cr, _):
+        cr, ref = loop.step(cr, p)
+        return cr, ref
+
+    def block(cr, _):
+        cr, refs = lax.scan(inner, cr, None, length=stride)
+        last_ref = jax.tree.map(lambda a: a[-1], refs)
+        return cr, (_record(loop, cr, last_ref) if save else None)
+
+    first = _record(loop, carry, loop.reference(p, jnp.zeros((), p.x0.dtype))) if save else None
+    carry, ys = lax.scan(block, carry, None, length=n_blocks)
+    if rest:
+        carry, _ = lax.scan(inner, carry, None, length=rest)
+    out = metrics.finish(carry.acc, carry.status)
+    out["t_final"] = carry.k * s.dt
+    traj = None
+    if save:
+        traj = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, ys)
+    return out, traj
+
+
+@partial(jax.jit, static_argnums=(0, 2))
+def run_batch(loop: ClosedLoop, params: SimParams, save: bool):
+    """vmap of :func:`run_one` over the leading axis of every leaf of ``params``."""
+    return jax.vmap(lambda p: run_one(loop, p, save))(params)

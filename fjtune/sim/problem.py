@@ -1,0 +1,87 @@
+"""What one closed-loop run is: per-member numbers (dynamic) and batch-wide settings (static)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..errors import FjtuneError
+from ..model.plant import PlantParams
+from ..model.reference import Reference
+
+GAIN_NAMES = ("k1", "k2", "k01", "k3", "k4", "k02")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+    """Every number of one closed loop. A batch is the same pytree with a leading axis."""
+
+    plant: PlantParams
+    gains: Float[Array, "6"]  # k1, k2, k01, k3, k4, k02
+    x0: Float[Array, " 4n"]  # q1, q1', q2, q2' at t = 0 (and before: constant history)
+    eta0: Float[Array, " 2n"]  # eta10, eta20 of Theorem 3.1's initialisation
+    ref: Reference
+    sample_time: Float[Array, ""]  # backward-difference baseline's T (unused by the observer)
+
+    def replace(self, **kw) -> SimParams:
+        return dataclasses.replace(self, **kw)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSettings:
+    """Batch-wide, static: changing these recompiles; nothing else does."""
+
+    dt: float = 1e-3
+    t_end: float = 20.0
+    settle: float | None = None  # start of the measuring window; None: t_end / 2
+    save_every: float = 1e-3
+    tau_max: float = 2.0  # delays up to this fit the ring buffer (rounded up to a power of 2)
+    divergence_threshold: float = 1e6
+    switching: str = "corrected"  # "corrected": switches placed inside the step; "blind"
+
+    @property
+    def n_steps(self) -> int:
+        return _ratio("sim.t_end", self.t_end, self.dt)
+
+    @property
+    def save_stride(self) -> int:
+        return _ratio("sim.save_every", self.save_every, self.dt)
+
+    @property
+    def settle_time(self) -> float:
+        return self.t_end / 2 if self.settle is None else self.settle
+
+    @property
+    def buffer_len(self) -> int:
+        # Two grid points past the longest delay, plus one for extrapolation; a power of two
+        # so that nearby delays share one compiled program.
+        need = int(math.ceil(self.tau_max / self.dt)) + 4
+        return 1 << (need - 1).bit_length()
+
+
+def _ratio(key: str, value: float, dt: float) -> int:
+    k = value / dt
+    r = int(round(k))
+    if r < 1 or abs(k - r) > 1e-6 * max(1.0, k):
+        raise FjtuneError(key, value, f"must be a positive multiple of sim.dt={dt}")
+    return r
+
+
+def stack(members: list[SimParams]) -> SimParams:
+    """A batch from a list of single-member parameters."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *members)
+
+
+def broadcast(params: SimParams, batch: int) -> SimParams:
+    """Repeat one member ``batch`` times (then vary leaves with ``replace``)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
+
+
+def batch_size(params: SimParams) -> int:
+    return int(np.shape(params.gains)[0])

@@ -1,0 +1,5 @@
+"""Entry point of the verb (in progress)."""
+
+
+def run(cfg, outdir):
+    raise NotImplementedError

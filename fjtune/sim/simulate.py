@@ -1,0 +1,85 @@
+"""``fjtune.simulate``: a batch of parameters in, metrics (and trajectories) out, as arrays.
+
+Long batches run in chunks sized to a memory budget; the last chunk is padded to the chunk
+size so one compiled program serves the whole batch, and since members never interact the
+numbers do not depend on the chunking.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..control import CONTROLLERS
+from ..errors import FjtuneError
+from ..model.robots import Robot
+from .integrate import ClosedLoop, run_batch
+from .problem import SimParams, SimSettings, batch_size
+
+_BYTES = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class SimResult:
+    metrics: dict  # name -> (B,) array; "status" is 0 ok, 1 diverged, 2 non-finite
+    t: np.ndarray | None = None  # (T,) save times
+    trajectories: dict | None = None  # name -> (B, T, n) arrays
+
+
+def member_bytes(robot: Robot, settings: SimSettings, save: bool) -> int:
+    """Rough peak memory of one member: the ring buffer, scan temporaries and the trajectory."""
+    d = 4 * robot.n
+    buf = 2 * settings.buffer_len * d * _BYTES * 3  # buffer, its update and the carry copy
+    traj = (settings.n_steps // settings.save_stride + 1) * (7 * robot.n) * _BYTES if save else 0
+    return buf + 2 * traj
+
+
+def chunk_size_for(robot: Robot, settings: SimSettings, save: bool, budget_mb: float) -> int:
+    return max(1, int(budget_mb * 2**20 // member_bytes(robot, settings, save)))
+
+
+def simulate(
+    robot: Robot,
+    params: SimParams,
+    *,
+    controller: str = "observer",
+    settings: SimSettings = SimSettings(),
+    trajectories: bool = False,
+    chunk_size: int | None = None,
+    memory_budget_mb: float = 2048.0,
+    dtype=jnp.float64,
+    progress: bool = False,
+) -> SimResult:
+    """Simulate every member of ``params`` (leaves with a leading batch axis).
+
+    Returns per-member metrics ``rms_error, ultimate_bound, peak_torque, rms_torque, status,
+    t_final`` and, with ``trajectories=True``, the states every ``settings.save_every``.
+    """
+    if controller not in CONTROLLERS:
+        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
+    loop = ClosedLoop(robot.plant, CONTROLLERS[controller], settings)
+    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
+    B = batch_size(params)
+    size = chunk_size or chunk_size_for(robot, settings, trajectories, memory_budget_mb)
+    size = min(size, B)
+    starts = range(0, B, size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, total=len(starts), unit="chunk", desc=f"simulate {B}")
+    pieces = []
+    for i in starts:
+        chunk = jax.tree.map(lambda a: a[i : i + size], params)
+        m = batch_size(chunk)
+        if m < size:  # pad with copies of the last member: one program for every chunk
+            chunk = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), chunk)
+        out = jax.device_get(run_batch(loop, chunk, trajectories))
+        pieces.append(jax.tree.map(lambda a: a[:m], out))
+    mets, trajs = (jax.tree.map(lambda *a: np.concatenate(a), *[p[j] for p in pieces]) for j in (0, 1))
+    t = None
+    if trajectories:
+        t = np.arange(trajs["q1"].shape[1]) * settings.save_every
+    return SimResult(metrics=mets, t=t, trajectories=trajs)
