@@ -9,6 +9,7 @@ only bad input raises, as :class:`FjtuneError`.
 from __future__ import annotations
 
 import importlib
+import logging
 import os
 import shutil
 import sys
@@ -161,6 +162,7 @@ def _hydra_main(verb: str, rest: list[str]) -> None:
 
     @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=None)
     def task(cfg) -> None:
+        logging.getLogger("jax").setLevel(logging.WARNING)  # no backend-probing chatter
         out = Path(HydraConfig.get().runtime.output_dir)
         try:
             run(validate(cfg), out)

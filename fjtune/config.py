@@ -20,7 +20,7 @@ from .errors import FjtuneError
 from .model.reference import Reference
 from .model.robots import ROBOTS, Robot
 from .sim.problem import GAIN_NAMES, SimParams, SimSettings
-from .study.config import SweepConfig
+from .study.config import MonteCarloConfig, SweepConfig
 from .theory.config import CheckConfig
 from .tune.config import TuneConfig
 
@@ -104,6 +104,7 @@ class Config:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    montecarlo: MonteCarloConfig = field(default_factory=MonteCarloConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
     tune: TuneConfig = field(default_factory=TuneConfig)

@@ -77,53 +77,60 @@ class Plant:
 
         C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) q'_i.
         """
+        n = self.n
         dM = jax.jacfwd(self.inertia)(q, theta)  # dM[a, b, i] = dM_ab / dq_i
-        return 0.5 * (
-            jnp.einsum("kji,i->kj", dM, qd)
-            + jnp.einsum("kij,i->kj", dM, qd)
-            - jnp.einsum("ijk,i->kj", dM, qd)
-        )
+        # Unrolled over the static n: batched tiny dot products are slow on CPU.
+        return jnp.stack([
+            jnp.stack([
+                sum(0.5 * (dM[k, j, i] + dM[k, i, j] - dM[i, j, k]) * qd[i] for i in range(n))
+                for j in range(n)
+            ])
+            for k in range(n)
+        ])
 
     def inertia_rate(self, q: Vector, qd: Vector, theta: Array) -> Matrix:
         """dM/dt along q' at fixed theta (the M' of property P2)."""
         return jax.jvp(lambda q_: self.inertia(q_, theta), (q,), (qd,))[1]
 
     # -- closed-form pieces used by the integrator --------------------------------------------
-    def accelerations(self, t, x, u, x_tau1, x_tau2, modes, p: PlantParams):
+    def accelerations(self, th, x, u, x_tau1, x_tau2, modes, p: PlantParams):
         """(q1'', q2'') of eqs. (1)-(2) for state x = [q1, q1', q2, q2'] and input u.
 
-        ``modes`` = (s1, s2, sw): the signs used for sgn(q1'), sgn(q2') and sgn(sin w t).
+        ``th`` = theta(t), the parameters at this time; ``modes`` = (s1, s2, sw): the signs
+        used for sgn(q1'), sgn(q2') and sgn(sin w t).
         """
         n = self.n
         q1, q1d, q2, q2d = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
-        th = self.theta(t, p)
         s_h, s_d = p.scales[1], p.scales[2]
         s1, s2, sw = modes
         M = self.inertia(q1, th)
-        C = self.coriolis(q1, q1d, th)
         K = self.stiffness(th)
         spring = K * (q2 - q1)
         h1 = s_h * self.h1(x_tau1[:n], x_tau1[n : 2 * n])
         h2 = s_h * self.h2(x_tau2[:n], x_tau2[n : 2 * n], x_tau2[2 * n : 3 * n], x_tau2[3 * n :])
         d1 = s_d * self.d1(q1d, q2d, s1, s2, sw, p.dist_coef)
         d2 = s_d * self.d2(q1d, q2d, s1, s2, sw, p.dist_coef)
-        q1dd = solve(M, -C @ q1d - self.gravity(q1, th) - h1 + spring + d1)
+        q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)
         q2dd = (u + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)
         return q1dd, q2dd
 
-    def switch_jump(self, t, x, modes, dmodes, p: PlantParams):
+    def switch_jump(self, th, x, modes, dmodes, p: PlantParams):
         """Change of (q1'', q2'') when the switching inputs move by ``dmodes``.
 
         Exact because d1, d2 are affine in the switching signals.
         """
         n = self.n
         q1, q1d, q2d = x[:n], x[n : 2 * n], x[3 * n :]
-        th = self.theta(t, p)
         moved = tuple(m + dm for m, dm in zip(modes, dmodes))
         s_d = p.scales[2]
         dd1 = s_d * (self.d1(q1d, q2d, *moved, p.dist_coef) - self.d1(q1d, q2d, *modes, p.dist_coef))
         dd2 = s_d * (self.d2(q1d, q2d, *moved, p.dist_coef) - self.d2(q1d, q2d, *modes, p.dist_coef))
         return solve(self.inertia(q1, th), dd1), dd2 / self.actuator_inertia(th)
+
+
+def matvec(A: Matrix, v: Vector) -> Vector:
+    """A v unrolled over the static size (XLA fuses it; a batched 2x2 dot it does not)."""
+    return sum(A[:, j] * v[j] for j in range(v.shape[0]))
 
 
 def solve(A: Matrix, b: Vector) -> Vector:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .plant import Plant
+from .plant import Plant, matvec
 
 
 @jax.tree_util.register_dataclass
@@ -61,7 +61,7 @@ def feedforward(plant: Plant, ref: Reference, theta0) -> Callable:
         qr, qr_d, qr_dd = time_derivatives(ref, t, 2)
         M0 = plant.inertia(qr, theta0)
         C0 = plant.coriolis(qr, qr_d, theta0)
-        return M0 @ qr_dd + C0 @ qr_d + plant.gravity(qr, theta0) + plant.stiffness(theta0) * qr
+        return matvec(M0, qr_dd) + matvec(C0, qr_d) + plant.gravity(qr, theta0) + plant.stiffness(theta0) * qr
 
     return F0
 

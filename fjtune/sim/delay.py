@@ -11,6 +11,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, Float, Int
 
 
@@ -31,7 +32,10 @@ def init(x0: Float[Array, " d"], dx0: Float[Array, " d"], length: int) -> DelayB
 def push(buf: DelayBuffer, k: Int[Array, ""], x: Float[Array, " d"], dx: Float[Array, " d"]) -> DelayBuffer:
     """Store grid point k (overwrites grid point k - L)."""
     slot = k % buf.x.shape[0]
-    return dataclasses.replace(buf, x=buf.x.at[slot].set(x), dx=buf.dx.at[slot].set(dx))
+    # dynamic_update_slice, not a scatter: XLA updates it in place (a scatter's bounds
+    # handling turned into a select over the whole buffer every step).
+    put = lambda a, row: lax.dynamic_update_index_in_dim(a, row, slot, 0)
+    return dataclasses.replace(buf, x=put(buf.x, x), dx=put(buf.dx, dx))
 
 
 def read(buf: DelayBuffer, pos: Float[Array, ""], newest: Int[Array, ""], dt: float) -> Float[Array, " d"]:

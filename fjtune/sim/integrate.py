@@ -22,6 +22,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from ..control.base import Controller, Nominal
@@ -48,6 +49,15 @@ class Carry:
     status: jax.Array
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class TimeSample:
+    """What depends on time alone: the plant's parameters theta(t) and the reference."""
+
+    theta: jax.Array
+    ref: RefSample
+
+
 @dataclasses.dataclass(frozen=True)
 class ClosedLoop:
     plant: Plant
@@ -60,8 +70,20 @@ class ClosedLoop:
         pl = self.plant
         return Nominal(K0=pl.stiffness(th0), J0=pl.actuator_inertia(th0), B0=pl.damping(th0))
 
-    def reference(self, p: SimParams, t) -> RefSample:
-        return reference_sample(self.plant, p.ref, p.plant.theta0, t)
+    def time_sample(self, p: SimParams, t) -> TimeSample:
+        ref = reference_sample(self.plant, p.ref, p.plant.theta0, t)
+        return TimeSample(theta=self.plant.theta(t, p.plant), ref=ref)
+
+    def time_samples(self, p: SimParams, k0, length: int) -> tuple[TimeSample, TimeSample]:
+        """Samples at t_k + dt/2 and t_k + dt for the steps k0 .. k0+length-1.
+
+        Computed for a whole chunk of steps at once: large vectorised kernels instead of
+        trigonometry inside every step.
+        """
+        h = self.settings.dt
+        ks = (k0 + jnp.arange(length)).astype(p.x0.dtype)
+        at = jax.vmap(lambda t: self.time_sample(p, t))
+        return at((ks + 0.5) * h), at((ks + 1.0) * h)
 
     def delayed(self, buf, p: SimParams, k, frac) -> tuple:
         """x(t_k + frac dt - tau_j) for j = 1, 2 (both read at the same stage time)."""
@@ -69,11 +91,11 @@ class ClosedLoop:
         pos = k + frac - p.plant.tau / dt
         return tuple(delay.read(buf, pos[j], k, dt) for j in range(2))
 
-    def derivatives(self, t, x, c, z, xd, modes, ref, nom, p: SimParams):
+    def derivatives(self, ts: TimeSample, x, c, z, xd, modes, nom, p: SimParams):
         """(dx/dt, dc/dt, u) of the closed loop."""
         n = self.plant.n
-        u, dc = self.controller.step(x[:n], x[2 * n : 3 * n], c, z, ref, p.gains, nom)
-        q1dd, q2dd = self.plant.accelerations(t, x, u, xd[0], xd[1], modes, p.plant)
+        u, dc = self.controller.step(x[:n], x[2 * n : 3 * n], c, z, ts.ref, p.gains, nom)
+        q1dd, q2dd = self.plant.accelerations(ts.theta, x, u, xd[0], xd[1], modes, p.plant)
         dx = jnp.concatenate([x[n : 2 * n], q1dd, x[3 * n :], q2dd])
         return dx, dc, u
 
@@ -87,7 +109,8 @@ class ClosedLoop:
         s, n = self.settings, self.plant.n
         dtype = p.x0.dtype
         nom = self.nominal(p)
-        ref0 = self.reference(p, jnp.zeros((), dtype))
+        ts0 = self.time_sample(p, jnp.zeros((), dtype))
+        ref0 = ts0.ref
         x0 = p.x0
         c0, z0 = self.controller.init(x0[:n], x0[2 * n : 3 * n], ref0, p.gains, p.eta0, p.sample_time)
         xd = (x0, x0)  # constant history
@@ -95,14 +118,14 @@ class ClosedLoop:
         # sgn(0) at t = 0: the sign the velocity takes as it leaves 0 (that of the acceleration
         # computed with sgn(0) = 0); the square wave takes its value on (0, pi/w).
         one = jnp.ones((), dtype)
-        a0, _, _ = self.derivatives(0.0, x0, c0, z0, xd, (zero, zero, one), ref0, nom, p)
+        a0, _, _ = self.derivatives(ts0, x0, c0, z0, xd, (zero, zero, one), nom, p)
         v0 = jnp.concatenate([x0[n : 2 * n], x0[3 * n :]])
         lean = jnp.concatenate([a0[n : 2 * n], a0[3 * n :]])
         sv = jnp.where(v0 != 0, jnp.sign(v0), jnp.where(lean < 0, -1.0, 1.0)).astype(dtype)
         modes = (sv[:n], sv[n:], one)
         if s.switching == "blind":
             modes = self.blind_modes(0.0, x0)
-        fx, fc, u = self.derivatives(0.0, x0, c0, z0, xd, modes, ref0, nom, p)
+        fx, fc, u = self.derivatives(ts0, x0, c0, z0, xd, modes, nom, p)
         acc = metrics.update(metrics.start(dtype), x0[:n] - ref0.qr, u, s.settle_time <= 0)
         return Carry(
             k=jnp.zeros((), jnp.int32), x=x0, c=c0, z=z0, fx=fx, fc=fc, u=u, modes=modes,
@@ -112,7 +135,8 @@ class ClosedLoop:
         )
 
     # -- one step ------------------------------------------------------------------------
-    def step(self, carry: Carry, p: SimParams) -> tuple[Carry, RefSample]:
+    def step(self, carry: Carry, p: SimParams, half: TimeSample, end: TimeSample) -> Carry:
+        """Advance one step of dt; ``half``, ``end``: time samples at t + dt/2 and t + dt."""
         s, n = self.settings, self.plant.n
         h = s.dt
         k = carry.k
@@ -121,28 +145,26 @@ class ClosedLoop:
         x, c, z, modes = carry.x, carry.c, carry.z, carry.modes
         xd_half = self.delayed(carry.buf, p, k, 0.5)
         xd_end = self.delayed(carry.buf, p, k, 1.0)
-        ref_half = self.reference(p, t + h / 2)
-        ref_end = self.reference(p, t + h)
 
-        def f(tt, xx, cc, xd, ref):
+        def f(tt, xx, cc, xd, ts):
             m = self.blind_modes(tt, xx) if s.switching == "blind" else modes
-            return self.derivatives(tt, xx, cc, z, xd, m, ref, nom, p)[:2]
+            return self.derivatives(ts, xx, cc, z, xd, m, nom, p)[:2]
 
         k1x, k1c = carry.fx, carry.fc
-        k2x, k2c = f(t + h / 2, x + h / 2 * k1x, c + h / 2 * k1c, xd_half, ref_half)
-        k3x, k3c = f(t + h / 2, x + h / 2 * k2x, c + h / 2 * k2c, xd_half, ref_half)
-        k4x, k4c = f(t + h, x + h * k3x, c + h * k3c, xd_end, ref_end)
+        k2x, k2c = f(t + h / 2, x + h / 2 * k1x, c + h / 2 * k1c, xd_half, half)
+        k3x, k3c = f(t + h / 2, x + h / 2 * k2x, c + h / 2 * k2c, xd_half, half)
+        k4x, k4c = f(t + h, x + h * k3x, c + h * k3c, xd_end, end)
         x_new = x + h / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
         c_new = c + h / 6 * (k1c + 2 * k2c + 2 * k3c + k4c)
 
         next_switch = carry.next_switch
         if s.switching == "corrected":
-            x_new, modes, next_switch = self.place_switches(t, x, k1x, x_new, k4x, modes, next_switch, p)
+            x_new, modes, next_switch = self.place_switches(t, x, k1x, x_new, k4x, modes, next_switch, end.theta, p)
         k_new = k + 1
         z_new = self.controller.sample(k_new, h, x_new[:n], x_new[2 * n : 3 * n], z, p.sample_time)
         if s.switching == "blind":
             modes = self.blind_modes(t + h, x_new)
-        fx, fc, u = self.derivatives(t + h, x_new, c_new, z_new, xd_end, modes, ref_end, nom, p)
+        fx, fc, u = self.derivatives(end, x_new, c_new, z_new, xd_end, modes, nom, p)
 
         # A member that leaves the threshold or turns non-finite stops where it was.
         finite = jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(c_new)) & jnp.all(jnp.isfinite(u))
@@ -152,7 +174,7 @@ class ClosedLoop:
             alive & ~finite, metrics.NONFINITE, jnp.where(alive & big, metrics.DIVERGED, carry.status)
         )
         take = alive & finite & ~big
-        acc = metrics.update(carry.acc, x_new[:n] - ref_end.qr, u, (t + h) >= s.settle_time - 1e-9 * h)
+        acc = metrics.update(carry.acc, x_new[:n] - end.ref.qr, u, (t + h) >= s.settle_time - 1e-9 * h)
         sel = lambda new, old: jax.tree.map(lambda a, b: jnp.where(take, a, b), new, old)
         new = Carry(
             k=k_new, x=sel(x_new, x), c=sel(c_new, c), z=sel(z_new, z), fx=sel(fx, carry.fx),
@@ -160,9 +182,9 @@ class ClosedLoop:
             next_switch=sel(next_switch, carry.next_switch),
             buf=delay.push(carry.buf, k_new, x_new, fx), acc=sel(acc, carry.acc), status=status,
         )
-        return new, ref_end
+        return new
 
-    def place_switches(self, t, x, fx0, x1, fx1, modes, next_switch, p: SimParams):
+    def place_switches(self, t, x, fx0, x1, fx1, modes, next_switch, theta1, p: SimParams):
         """Correct the frozen-mode step for switches inside it; returns (x1, modes, next_switch)."""
         n, h = self.plant.n, self.settings.dt
         vel = lambda a: jnp.concatenate([a[n : 2 * n], a[3 * n :]])
@@ -179,7 +201,7 @@ class ClosedLoop:
 
         def jump(w_v, w_sw):
             dm = ((dv * w_v)[:n], (dv * w_v)[n:], dsw * w_sw)
-            return self.plant.switch_jump(t + h, x1, modes, dm, p.plant)
+            return self.plant.switch_jump(theta1, x1, modes, dm, p.plant)
 
         dq1d, dq2d = jump(rest_v, rest_sw)  # velocity change over the rest of the step
         dq1, dq2 = jump(rest_v**2 / 2, rest_sw**2 / 2)  # its integral: position change
@@ -201,44 +223,82 @@ def _hermite_root(v0, d0, v1, d1, iters: int = 3):
     return s
 
 
-def _record(loop: ClosedLoop, carry: Carry, ref: RefSample) -> dict:
+_TIME_CHUNK = 128  # steps whose time samples are computed together
+
+
+def _record(loop: ClosedLoop, carry: Carry, ts: TimeSample) -> dict:
     n = loop.plant.n
     x = carry.x
     return {
         "q1": x[:n], "q1d": x[n : 2 * n], "q2": x[2 * n : 3 * n], "q2d": x[3 * n :],
-        "eta": carry.c, "u": carry.u, "qr": ref.qr,
+        "eta": carry.c, "u": carry.u, "qr": ts.ref.qr,
     }
 
 
-def run_one(loop: ClosedLoop, p: SimParams, save: bool):
-    """One member: (metrics dict, trajectory dict or None)."""
+def run_one(loop: ClosedLoop, p: SimParams, sigs: SimParams, idx, save: bool):
+    """One member: (metrics dict, trajectory dict or None).
+
+    ``sigs`` holds the batch's distinct time signatures (what theta(t) and the reference depend
+    on) and ``idx`` this member's row: time samples are computed once per signature and chunk
+    of steps, not once per member and step.
+    """
     s = loop.settings
+    stride = s.save_stride if save else 1
+    chunk = stride * max(1, _TIME_CHUNK // stride)
+    n_chunks, rest = divmod(s.n_steps, chunk)
+
+    def advance(cr: Carry, length: int):
+        """``length`` steps from cr; records every ``stride`` steps when saving."""
+        table = jax.vmap(lambda q: loop.time_samples(q, cr.k, length), out_axes=1)(sigs)
+        half, end = jax.tree.map(lambda a: a[:, idx], table)
+        blocks, tail = divmod(length, stride)
+
+        def steps(c0, samples):
+            def one(c, hs_es):
+                return loop.step(c, p, *hs_es), None
+
+            c1, _ = lax.scan(one, c0, samples)
+            return c1, (_record(loop, c1, jax.tree.map(lambda a: a[-1], samples[1])) if save else None)
+
+        split = lambda a: a[: blocks * stride].reshape((blocks, stride) + a.shape[1:])
+        cr, ys = lax.scan(steps, cr, jax.tree.map(split, (half, end)))
+        if tail:
+            cr, _ = steps(cr, jax.tree.map(lambda a: a[blocks * stride :], (half, end)))
+        return cr, ys
+
     carry = loop.init(p)
-    stride, n_steps = s.save_stride, s.n_steps
-    n_blocks, rest = divmod(n_steps, stride)
-
-    def inner(cr, _):
-        cr, ref = loop.step(cr, p)
-        return cr, ref
-
-    def block(cr, _):
-        cr, refs = lax.scan(inner, cr, None, length=stride)
-        last_ref = jax.tree.map(lambda a: a[-1], refs)
-        return cr, (_record(loop, cr, last_ref) if save else None)
-
-    first = _record(loop, carry, loop.reference(p, jnp.zeros((), p.x0.dtype))) if save else None
-    carry, ys = lax.scan(block, carry, None, length=n_blocks)
+    ys_all = []
+    if n_chunks:
+        carry, ys = lax.scan(lambda cr, _: advance(cr, chunk), carry, None, length=n_chunks)
+        ys_all.append(jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), ys))
     if rest:
-        carry, _ = lax.scan(inner, carry, None, length=rest)
+        carry, ys = advance(carry, rest)
+        ys_all.append(ys)
     out = metrics.finish(carry.acc, carry.status)
     out["t_final"] = carry.k * s.dt
     traj = None
     if save:
-        traj = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, ys)
+        first = _record(loop, loop.init(p), loop.time_sample(p, jnp.zeros((), p.x0.dtype)))
+        traj = jax.tree.map(lambda a, *b: jnp.concatenate((a[None],) + b), first, *ys_all)
     return out, traj
 
 
-@partial(jax.jit, static_argnums=(0, 2))
-def run_batch(loop: ClosedLoop, params: SimParams, save: bool):
-    """vmap of :func:`run_one` over the leading axis of every leaf of ``params``."""
-    return jax.vmap(lambda p: run_one(loop, p, save))(params)
+def time_signatures(params: SimParams) -> tuple[SimParams, np.ndarray]:
+    """(one member per distinct time signature, each member's row): a host-side dedupe.
+
+    The number of rows is padded to a power of two so that batches share compiled programs.
+    """
+    parts = [params.plant.theta0, params.plant.pert_amp * params.plant.scales[:, :1],
+             params.plant.pert_freq, params.plant.pert_phase, params.ref.omega[:, None],
+             params.ref.amplitude, params.ref.phase, params.ref.offset]
+    rows = np.concatenate([np.asarray(a).reshape(a.shape[0], -1) for a in parts], axis=1)
+    _, first, idx = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    size = 1 << (len(first) - 1).bit_length()
+    first = np.concatenate([first, np.full(size - len(first), first[0])])
+    return jax.tree.map(lambda a: a[first], params), idx.reshape(-1).astype(np.int32)
+
+
+@partial(jax.jit, static_argnums=(0, 4))
+def run_batch(loop: ClosedLoop, params: SimParams, sigs: SimParams, idx, save: bool):
+    """vmap of :func:`run_one` over the leading axis of ``params`` and ``idx``."""
+    return jax.vmap(lambda p, i: run_one(loop, p, sigs, i, save))(params, idx)

@@ -16,7 +16,7 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from .integrate import ClosedLoop, run_batch
+from .integrate import ClosedLoop, run_batch, time_signatures
 from .problem import SimParams, SimSettings, batch_size
 
 _BYTES = 8
@@ -76,7 +76,7 @@ def simulate(
         m = batch_size(chunk)
         if m < size:  # pad with copies of the last member: one program for every chunk
             chunk = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), chunk)
-        out = jax.device_get(run_batch(loop, chunk, trajectories))
+        out = jax.device_get(run_batch(loop, chunk, *time_signatures(chunk), trajectories))
         pieces.append(jax.tree.map(lambda a: a[:m], out))
     mets, trajs = (jax.tree.map(lambda *a: np.concatenate(a), *[p[j] for p in pieces]) for j in (0, 1))
     t = None

@@ -1,0 +1,62 @@
+"""Atomic writes: a file appears whole or not at all (write to a temporary, then rename)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _atomic(path: Path, write) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _plain(obj):
+    """JSON-safe: numpy scalars and arrays to Python, non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path, obj) -> Path:
+    data = json.dumps(_plain(obj), indent=1).encode()
+    return _atomic(path, lambda f: f.write(data))
+
+
+def write_npz(path, **arrays) -> Path:
+    return _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def write_text(path, text: str) -> Path:
+    return _atomic(path, lambda f: f.write(text.encode()))
+
+
+def save_figure(fig, path, **kw) -> Path:
+    import matplotlib.pyplot as plt
+
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    out = _atomic(path, lambda f: fig.savefig(f, format=fmt, **kw))
+    plt.close(fig)
+    return out
