@@ -3,6 +3,9 @@
 Storing each grid point's state and its (right-sided) time derivative makes the interpolant
 C1 and fourth-order accurate, so a delay need not be a multiple of dt and every batch member
 may have its own. Before t = 0 the history is the constant initial state.
+
+A step reads each delay at t + dt/2 and t + dt: both fall in three consecutive grid points,
+fetched with one gather (per-member gathers dominate the step on CPU otherwise).
 """
 
 from __future__ import annotations
@@ -14,45 +17,46 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Float, Int
 
+WIDTH = 3  # grid points one step's reads of one delay can touch (the selects below assume 3)
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class DelayBuffer:
-    x: Float[Array, "L d"]  # state at grid point k, in slot k mod L
-    dx: Float[Array, "L d"]  # its time derivative
+    rows: Float[Array, "L 2d"]  # [x, dx/dt] at grid point k, in slot k mod L
     x0: Float[Array, " d"]  # the constant history before t = 0
 
 
 def init(x0: Float[Array, " d"], dx0: Float[Array, " d"], length: int) -> DelayBuffer:
-    x = jnp.broadcast_to(x0, (length,) + x0.shape)
-    dx = jnp.zeros_like(x).at[0].set(dx0)
-    return DelayBuffer(x=x, dx=dx, x0=x0)
+    rows = jnp.broadcast_to(jnp.concatenate([x0, jnp.zeros_like(x0)]), (length, 2 * x0.shape[0]))
+    return DelayBuffer(rows=rows.at[0].set(jnp.concatenate([x0, dx0])), x0=x0)
 
 
 def push(buf: DelayBuffer, k: Int[Array, ""], x: Float[Array, " d"], dx: Float[Array, " d"]) -> DelayBuffer:
     """Store grid point k (overwrites grid point k - L)."""
-    slot = k % buf.x.shape[0]
-    # dynamic_update_slice, not a scatter: XLA updates it in place (a scatter's bounds
-    # handling turned into a select over the whole buffer every step).
-    put = lambda a, row: lax.dynamic_update_index_in_dim(a, row, slot, 0)
-    return dataclasses.replace(buf, x=put(buf.x, x), dx=put(buf.dx, dx))
+    slot = k % buf.rows.shape[0]
+    # dynamic_update_slice, not a scatter: XLA updates it in place.
+    rows = lax.dynamic_update_index_in_dim(buf.rows, jnp.concatenate([x, dx]), slot, 0)
+    return dataclasses.replace(buf, rows=rows)
 
 
-def read(buf: DelayBuffer, pos: Float[Array, ""], newest: Int[Array, ""], dt: float) -> Float[Array, " d"]:
-    """State at time pos * dt, given grid points up to ``newest`` are stored.
+def read_step(buf: DelayBuffer, pos: Float[Array, ""], newest: Int[Array, ""], dt: float):
+    """States at times pos * dt and (pos + 1/2) * dt, grid points up to ``newest`` stored.
 
-    A query past the newest point (a delay shorter than the step) extrapolates the last
-    interval's cubic.
+    Queries past the newest point (a delay under 1.5 dt) extrapolate the last stored cubic.
     """
-    L = buf.x.shape[0]
-    k = jnp.minimum(jnp.floor(pos).astype(newest.dtype), newest - 1)
-    s = pos - k
-    i0, i1 = k % L, (k + 1) % L
-    s2, s3 = s * s, s * s * s
-    value = (
-        (2 * s3 - 3 * s2 + 1) * buf.x[i0]
-        + (s3 - 2 * s2 + s) * dt * buf.dx[i0]
-        + (3 * s2 - 2 * s3) * buf.x[i1]
-        + (s3 - s2) * dt * buf.dx[i1]
-    )
-    return jnp.where(pos <= 0, buf.x0, value)
+    L, d = buf.rows.shape[0], buf.x0.shape[0]
+    k0 = jnp.minimum(jnp.floor(pos).astype(newest.dtype), newest - (WIDTH - 1))
+    win = buf.rows[(k0 + jnp.arange(WIDTH, dtype=k0.dtype)) % L]  # one gather: (WIDTH, 2d)
+
+    def at(p):
+        j = jnp.clip(jnp.floor(p).astype(k0.dtype) - k0, 0, WIDTH - 2)
+        s = p - (k0 + j)
+        a = jnp.where(j == 0, win[0], win[1])  # static slices and a select, not a gather
+        b = jnp.where(j == 0, win[1], win[2])
+        s2, s3 = s * s, s * s * s
+        value = ((2 * s3 - 3 * s2 + 1) * a[:d] + (s3 - 2 * s2 + s) * dt * a[d:]
+                 + (3 * s2 - 2 * s3) * b[:d] + (s3 - s2) * dt * b[d:])
+        return jnp.where(p <= 0, buf.x0, value)
+
+    return at(pos), at(pos + 0.5)

@@ -85,11 +85,12 @@ class ClosedLoop:
         at = jax.vmap(lambda t: self.time_sample(p, t))
         return at((ks + 0.5) * h), at((ks + 1.0) * h)
 
-    def delayed(self, buf, p: SimParams, k, frac) -> tuple:
-        """x(t_k + frac dt - tau_j) for j = 1, 2 (both read at the same stage time)."""
+    def delayed(self, buf, p: SimParams, k) -> tuple[tuple, tuple]:
+        """((x(t+dt/2-tau1), x(t+dt/2-tau2)), (x(t+dt-tau1), x(t+dt-tau2))) at t = k dt."""
         dt = self.settings.dt
-        pos = k + frac - p.plant.tau / dt
-        return tuple(delay.read(buf, pos[j], k, dt) for j in range(2))
+        pos = k + 0.5 - p.plant.tau / dt
+        (h1, e1), (h2, e2) = (delay.read_step(buf, pos[j], k, dt) for j in range(2))
+        return (h1, h2), (e1, e2)
 
     def derivatives(self, ts: TimeSample, x, c, z, xd, modes, nom, p: SimParams):
         """(dx/dt, dc/dt, u) of the closed loop."""
@@ -143,8 +144,7 @@ class ClosedLoop:
         t = k * h
         nom = self.nominal(p)
         x, c, z, modes = carry.x, carry.c, carry.z, carry.modes
-        xd_half = self.delayed(carry.buf, p, k, 0.5)
-        xd_end = self.delayed(carry.buf, p, k, 1.0)
+        xd_half, xd_end = self.delayed(carry.buf, p, k)
 
         def f(tt, xx, cc, xd, ts):
             m = self.blind_modes(tt, xx) if s.switching == "blind" else modes
@@ -270,7 +270,7 @@ def run_one(loop: ClosedLoop, p: SimParams, sigs: SimParams, idx, save: bool):
     ys_all = []
     if n_chunks:
         carry, ys = lax.scan(lambda cr, _: advance(cr, chunk), carry, None, length=n_chunks)
-        ys_all.append(jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), ys))
+        ys_all.append(jax.tree.map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), ys))
     if rest:
         carry, ys = advance(carry, rest)
         ys_all.append(ys)

@@ -1,0 +1,123 @@
+"""Engine throughput on Example 4.2 (two links, 20 s at dt = 1 ms, float64), beside a numba loop.
+
+    python benchmarks/simulate.py [--batches 1 256 1024 4096] [--t-end 20]
+
+Each batch size runs in a fresh subprocess so compile time and peak memory are its own.
+Prints trajectory-steps per second, compile time, peak RSS, and the numba baseline's figures
+with the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def engine(batch: int, t_end: float, dtype: str) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from fjtune.cli import compose_jobs
+    from fjtune.config import build
+    from fjtune.sim.problem import broadcast
+    from fjtune.sim.simulate import simulate
+
+    cfg = compose_jobs("simulate", ["+experiment=two_link", f"sim.t_end={t_end}"])[0][0]
+    robot, controller, params, settings = build(cfg)
+    rng = jax.random.uniform(jax.random.PRNGKey(0), (batch,), minval=0.8, maxval=1.2)
+    batch_params = broadcast(params, batch)
+    batch_params = batch_params.replace(gains=batch_params.gains * rng[:, None])  # distinct members
+    kw = dict(controller=controller, settings=settings, dtype=getattr(jnp, dtype))
+    t0 = time.perf_counter()
+    simulate(robot, batch_params, **kw)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = simulate(robot, batch_params, **kw)
+    run = time.perf_counter() - t0
+    steps = batch * settings.n_steps
+    return {"batch": batch, "run_s": run, "compile_s": first - run, "steps_per_s": steps / run,
+            "peak_rss_mb": _peak_rss_mb(), "ok": int((res.metrics["status"] == 0).sum())}
+
+
+def baseline(t_end: float) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    sys.path.insert(0, str(HERE))
+    from numba_baseline import simulate_one
+
+    from fjtune.cli import compose_jobs
+    from fjtune.config import build
+    from fjtune.model.reference import reference_sample
+
+    cfg = compose_jobs("simulate", ["+experiment=two_link", f"sim.t_end={t_end}"])[0][0]
+    robot, _, p, s = build(cfg)
+    t0 = time.perf_counter()
+    sample = jax.jit(jax.vmap(lambda t: reference_sample(robot.plant, p.ref, p.plant.theta0, t)))
+
+    def table(ts):
+        r = sample(jnp.asarray(ts))
+        return np.stack([np.asarray(r.qr), np.asarray(r.qr_d), np.asarray(r.F0), np.asarray(r.F0_d),
+                         np.asarray(r.F0_dd)], axis=1)
+
+    k = np.arange(s.n_steps)
+    F_half, F_end, F0 = table((k + 0.5) * s.dt), table((k + 1.0) * s.dt), table(np.zeros(1))[0]
+    tab = time.perf_counter() - t0
+    args = (np.asarray(p.gains), np.asarray(p.plant.tau), np.asarray(p.x0), np.zeros(4), F_half, F_end,
+            F0, s.dt, s.n_steps, s.settle_time)
+    t0 = time.perf_counter()
+    simulate_one(*args)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rms, ub, peak = simulate_one(*args)
+    run = time.perf_counter() - t0
+    return {"run_s": run, "compile_s": first - run, "reference_table_s": tab,
+            "steps_per_s": s.n_steps / run, "rms_error": rms, "ultimate_bound": ub, "peak_torque": peak}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--batches", type=int, nargs="*", default=[1, 256, 1024, 4096])
+    ap.add_argument("--t-end", type=float, default=20.0)
+    ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--baseline", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one is not None:
+        print(json.dumps(engine(a.one, a.t_end, a.dtype)))
+        return
+    if a.baseline:
+        print(json.dumps(baseline(a.t_end)))
+        return
+    call = lambda *extra: json.loads(subprocess.run(
+        [sys.executable, __file__, "--t-end", str(a.t_end), "--dtype", a.dtype, *extra],
+        capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
+    print(f"# fjtune engine benchmark: Example 4.2, {a.t_end:g} s at dt = 1 ms, {a.dtype}")
+    print(f"# {platform.processor() or platform.machine()}, {len(__import__('os').sched_getaffinity(0))} cores, "
+          f"{time.strftime('%Y-%m-%d')}")
+    base = call("--baseline")
+    print(f"numba baseline (1 trajectory): {base['steps_per_s']:.3g} steps/s, {base['run_s'] * 1e3:.1f} ms "
+          f"per trajectory (+{base['reference_table_s']:.2f} s reference table, {base['compile_s']:.1f} s compile)")
+    print(f"{'batch':>6} {'traj-steps/s':>13} {'ms/trajectory':>14} {'run s':>8} {'compile s':>10} "
+          f"{'peak RSS MB':>12} {'vs numba':>9}")
+    for b in a.batches:
+        r = call("--one", str(b))
+        print(f"{b:>6} {r['steps_per_s']:>13.3g} {r['run_s'] / b * 1e3:>14.2f} {r['run_s']:>8.2f} "
+              f"{r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['steps_per_s'] / base['steps_per_s']:>8.2f}x")
+
+
+if __name__ == "__main__":
+    main()
