@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -60,16 +61,40 @@ def _split(args: list[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, info
 
 
-def _one_line(exc: BaseException) -> str:
-    """Hydra and OmegaConf messages folded to one line, without the stack-trace hint."""
-    parts = []
-    e: BaseException | None = exc
-    while e is not None:
-        parts.append(str(e))
-        e = e.__cause__ if e.__cause__ is not None else None
-    text = " ".join(p for p in parts if p)
-    text = text.replace("Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.", "")
-    return " ".join(text.split())
+def _explain(exc: BaseException, overrides: list[str]):
+    """A Hydra / OmegaConf composition error as a one-line FjtuneError (key, value, allowed)."""
+    from hydra.errors import MissingConfigException
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ValidationError
+
+    from .config import Config
+    from .errors import FjtuneError
+
+    def given(key):
+        for o in overrides:
+            k, _, v = o.lstrip("+~").partition("=")
+            if k == key:
+                return v
+        return None
+
+    chain, e = [], exc
+    while e is not None and e not in chain:
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    for e in chain:
+        if isinstance(e, MissingConfigException) and e.options is not None:
+            group, _, name = (e.missing_cfg_file or "").rpartition("/")
+            return FjtuneError(group or "config", name, f"unknown; one of {', '.join(sorted(e.options))}")
+        if isinstance(e, ValidationError) and getattr(e, "full_key", None):
+            return FjtuneError(e.full_key, given(e.full_key), str(e).splitlines()[0])
+        key = re.match(r"Could not override '([^']+)'", str(e))
+        if key:
+            parent = key.group(1).rpartition(".")[0]
+            node = OmegaConf.select(OmegaConf.structured(Config), parent) if parent else OmegaConf.structured(Config)
+            keys = ", ".join(node.keys()) if node is not None and hasattr(node, "keys") else "see conf/"
+            return FjtuneError(key.group(1), given(key.group(1)), f"unknown key; keys here: {keys}")
+    text = " ".join(str(exc).replace("Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.", "").split())
+    return FjtuneError("overrides", " ".join(overrides), text)
 
 
 def job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
@@ -116,7 +141,7 @@ def compose_jobs(verb: str, overrides: list[str], multirun: bool = False):
     except FjtuneError:
         raise
     except Exception as exc:  # Hydra / OmegaConf composition errors: one line
-        raise FjtuneError("overrides", " ".join(overrides), _one_line(exc)) from None
+        raise _explain(exc, overrides) from None
     finally:
         GlobalHydra.instance().clear()
     for _, out in jobs:

@@ -142,9 +142,9 @@ def per_joint(key: str, v, n: int) -> np.ndarray:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise FjtuneError(key, list(arr), f"must be a number or a list of {n} numbers (n = {n})")
+        raise FjtuneError(key, arr.tolist(), f"must be a number or a list of {n} numbers (n = {n})")
     if not np.all(np.isfinite(arr)):
-        raise FjtuneError(key, list(arr), "must be finite")
+        raise FjtuneError(key, arr.tolist(), "must be finite")
     return arr
 
 

@@ -25,9 +25,11 @@ def run(cfg: Config, outdir: Path) -> dict:
     m["parameters"] = dataclasses.asdict(cfg)
     tr = {k: np.asarray(v[0]) for k, v in res.trajectories.items()}
     n = robot.n
+    # A controller without observers (the baseline) reports eta1 = eta2 = 0, as the references do.
+    eta = tr["eta"] if tr["eta"].shape[1] else np.zeros(tr["q1"].shape[:1] + (2 * n,))
     write_npz(outdir / "trajectory.npz", t=res.t, q1=tr["q1"], q1d=tr["q1d"], q2=tr["q2"],
-              q2d=tr["q2d"], eta1=tr["eta"][:, :n], eta2=tr["eta"][:, n:] if tr["eta"].shape[1] else
-              np.zeros_like(tr["q1"]), u=tr["u"], e=tr["q1"] - tr["qr"], qr=tr["qr"])
+              q2d=tr["q2d"], eta1=eta[:, :n], eta2=eta[:, n:], u=tr["u"], e=tr["q1"] - tr["qr"],
+              qr=tr["qr"])
     write_json(outdir / "metrics.json", m)
     save_figure(paper_panels(res.t, tr, f"{cfg.name}: {controller} controller"), outdir / "trajectory.png", dpi=110)
     print(f"{cfg.name}: status={m['status']} rms_error={m['rms_error']:.6g} "
