@@ -45,6 +45,13 @@ class SimSettings:
     divergence_threshold: float = 1e6
     switching: str = "corrected"  # "corrected": switches placed inside the step; "blind"
 
+    def __post_init__(self):
+        # Only the buffer's capacity matters to the compiled program: delays that fit the same
+        # capacity share one program (and one cache entry).
+        need = int(math.ceil(self.tau_max / self.dt)) + 4
+        capacity = ((1 << (need - 1).bit_length()) - 4) * self.dt
+        object.__setattr__(self, "tau_max", capacity)
+
     @property
     def n_steps(self) -> int:
         return _ratio("sim.t_end", self.t_end, self.dt)
@@ -59,10 +66,9 @@ class SimSettings:
 
     @property
     def buffer_len(self) -> int:
-        # Two grid points past the longest delay, plus one for extrapolation; a power of two
-        # so that nearby delays share one compiled program.
-        need = int(math.ceil(self.tau_max / self.dt)) + 4
-        return 1 << (need - 1).bit_length()
+        # Room for the longest delay plus the 3-point read window; a power of two so that nearby
+        # delays share one compiled program.
+        return int(round(self.tau_max / self.dt)) + 4
 
 
 def _ratio(key: str, value: float, dt: float) -> int:

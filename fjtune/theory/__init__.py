@@ -1,0 +1,19 @@
+"""Theorem 3.1 made evaluable (``shared/spec/theorem31.md``): bounds, the chain, searches.
+
+For a batch of gain vectors (sweeps)::
+
+    bounds = bounds_from_config(cfg)           # gain-free, once
+    out = certify(bounds, gains, constants)     # gains (B, 6), constants (22,) or (B, 22)
+    out["certified"], out["min_ratio"], out["mu"]
+"""
+
+from .bounds import (H_BOUNDS, Bounds, HBounds, bounds_from_config, check_h_bounds,
+                     compute_bounds)
+from .chain import CONDITION_NAMES, CONSTANT_NAMES, certify, evaluate, k02_interval
+from .search import min_gains_joint, search_constants, sequential_gains
+
+__all__ = [
+    "H_BOUNDS", "Bounds", "HBounds", "bounds_from_config", "check_h_bounds", "compute_bounds",
+    "CONDITION_NAMES", "CONSTANT_NAMES", "certify", "evaluate", "k02_interval",
+    "min_gains_joint", "search_constants", "sequential_gains",
+]

@@ -1,5 +1,275 @@
-"""Entry point of the verb (in progress)."""
+"""``python -m fjtune check``: Theorem 3.1's chain for one configured closed loop.
+
+:func:`validate` rejects bad input before anything is written; :func:`run` computes every level
+(:mod:`.bounds`, :mod:`.chain`), optionally searches (:mod:`.search`), prints a table and writes
+``check.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import Config, _choice, _positive, build
+from ..errors import FjtuneError
+from ..sim.problem import GAIN_NAMES
+from .bounds import (H_BOUNDS, INITIAL_NAMES, PLANT_NAMES, REFERENCE_NAMES,
+                     bounds_from_config, check_h_bounds, min_time_points)
+from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, evaluate, precondition_names
+from .config import CHECK_MODES, DELTA_MODES
+from .search import min_gains_joint, search_constants, sequential_gains
+
+FIXES_OFF_IN_VERBATIM = ("F1", "F2", "F8", "F11")
+NECESSARY_NAMES = (
+    "k2 > (lambda_M k1 + lambda_K/k1 + lambda_Mdot/2)/(1-epsK)",
+    "k01 > (1+epsK) k2/lambda_m",
+    "k4 > 2 k3",
+    "k02 > 4 b24 lambda_Jinv k2 k3",
+)
 
 
-def run(cfg, outdir):
-    raise NotImplementedError
+# ---- input -------------------------------------------------------------------------------------
+
+
+def _at_least(key: str, v, lo: int) -> None:
+    if not (isinstance(v, int) and v >= lo):
+        raise FjtuneError(key, v, f"must be an integer >= {lo}")
+
+
+def validate(cfg: Config) -> None:
+    """Every bad input of the verb as one FjtuneError (called before any directory exists)."""
+    c = cfg.check
+    _choice("check.mode", c.mode, CHECK_MODES)
+    _choice("check.delta_mode", c.delta_mode, DELTA_MODES)
+    for g in GAIN_NAMES:
+        _positive(f"gains.{g}", getattr(cfg.gains, g))
+    for name in CONSTANT_NAMES:
+        _positive(f"check.constants.{name}", getattr(c.constants, name))
+    for key, lo in (("search_steps", 1), ("search_starts", 1), ("search_time_grid", 2),
+                    ("time_grid", 16), ("q_grid", 3)):
+        _at_least(f"check.{key}", getattr(c, key), lo)
+    if c.q_grid % 2 == 0:
+        raise FjtuneError("check.q_grid", c.q_grid, "must be odd (the grid then holds q = 0 and +-pi)")
+    _positive("check.margin", c.margin)
+    if c.horizon is not None:
+        _positive("check.horizon", c.horizon)
+    if c.tau_bar is not None:
+        if len(c.tau_bar) != 2:
+            raise FjtuneError("check.tau_bar", list(c.tau_bar),
+                              "delay bounds missing: give [tau1_bar, tau2_bar] (or null for the configured delays)")
+        for i, (t, tau) in enumerate(zip(c.tau_bar, (cfg.plant.tau1, cfg.plant.tau2))):
+            if not (math.isfinite(t) and t >= tau):
+                raise FjtuneError(f"check.tau_bar[{i}]", t, f"must be finite and >= plant.tau{i + 1}={tau}")
+    _, _, params, _ = build(cfg)
+    need = min_time_points(params, c.horizon)
+    if c.time_grid < need:
+        raise FjtuneError("check.time_grid", c.time_grid,
+                          f"must be >= {need} to resolve the fastest sinusoid over the window "
+                          "(or shorten check.horizon)")
+    robot = cfg.plant.robot
+    if robot not in H_BOUNDS:
+        raise FjtuneError("plant.robot", robot,
+                          f"no A6 bound functions in fjtune.theory.bounds.H_BOUNDS (have {', '.join(H_BOUNDS)})")
+    check_h_bounds(robot, H_BOUNDS[robot])
+
+
+# ---- the verb ------------------------------------------------------------------------------------
+
+
+def _constants(cfg: Config) -> jnp.ndarray:
+    return jnp.asarray([float(getattr(cfg.check.constants, n)) for n in CONSTANT_NAMES])
+
+
+def _gains(cfg: Config) -> jnp.ndarray:
+    return jnp.asarray([float(getattr(cfg.gains, g)) for g in GAIN_NAMES])
+
+
+def _num(x):
+    """A JSON number, or None for NaN/inf."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def report(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
+    """check.json's content from the chain's levels at gains k and constants c."""
+    cm = cfg.check
+    f = lambda a: [_num(v) for v in np.asarray(a)]
+    named = lambda names, a: dict(zip(names, f(a)))
+    cond = [dict(name=n, required=_num(r), actual=_num(a), ratio=_num(q), Q=_num(qq))
+            for n, r, a, q, qq in zip(CONDITION_NAMES, np.asarray(out["required"]), np.asarray(k),
+                                      np.asarray(out["ratios"]), np.asarray(out["Q"]))]
+    pre = [dict(name=n, required=1.0, actual=_num(a), holds=bool(a > 1))
+           for n, a in zip(precondition_names(cm.delta_mode), np.asarray(out["preconditions"]))]
+    P = bounds.plant
+    pre += [dict(name="epsK < 1 (A3)", required=1.0, actual=_num(P["epsK"]), holds=bool(P["epsK"] < 1)),
+            dict(name="epsJ < 1 (A4)", required=1.0, actual=_num(P["epsJ"]), holds=bool(P["epsJ"] < 1))]
+    nec_names = list(NECESSARY_NAMES)
+    if cm.verbatim:
+        nec_names[0] = "k2 > (lambda_M k1 + lambda_K/k1)/(1-epsK)"
+    if cm.delta_mode == "tight":
+        nec_names[3] = "k02 > 4 b24 lambda_Jinv"
+    nec = [dict(name=n, required=_num(r), actual=_num(a), holds=bool(a > r))
+           for n, r, a in zip(nec_names, np.asarray(out["necessary_required"]),
+                              np.asarray(out["necessary_actual"]))]
+    certified = bool(out["certified"])
+    failing = ([d["name"] for d in cond if not (d["ratio"] or 0) > 1]
+               + [d["name"] for d in pre if not d["holds"]])
+    lo, hi = f(out["k02_interval"])
+    return dict(
+        experiment=cfg.name,
+        robot=cfg.plant.robot,
+        mode=cm.mode,
+        delta_mode=cm.delta_mode,
+        verbatim=cm.verbatim,
+        fixes_not_applied=list(FIXES_OFF_IN_VERBATIM) if cm.verbatim else [],
+        certified=certified,
+        min_ratio=_num(out["min_ratio"]),
+        failing=failing,
+        gains=named(GAIN_NAMES, k),
+        constants=named(CONSTANT_NAMES, c),
+        tau_bar=f(bounds.tau_bar),
+        bounds=bounds.named(),
+        initial={n: _num(bounds.initial[n]) for n in INITIAL_NAMES},
+        v_max=_num(out["v_max"]),
+        region=dict(
+            radii=named(("xb1", "xb2", "e2", "xb3", "xb4", "e4"), np.insert(np.asarray(out["radii"]), 2, out["radii"][1])),
+            ranges=named(("x1max", "x2max", "x3max", "x4max"), out["ranges"]),
+            **named(("M1", "M2", "M3"), out["M"]),
+            b=named(("b11", "b12", "b21", "b22", "b23", "b24"), out["b"]),
+            **named(("eps4", "eps5", "eps6"), out["eps"]),
+            eps_d=_num(out["eps_d"]),
+        ),
+        weights=named(tuple(f"alpha{i}" for i in range(1, 7)), out["weights"]),
+        deltas=named(DELTA_NAMES, out["deltas"]),
+        O=named(tuple(f"O{i}" for i in range(1, 7)), out["O"]),
+        conditions=cond,
+        k02_interval=None if cm.verbatim else dict(
+            lower=lo, upper=hi, feasible=lo is not None,
+            feasibility_ratio=_num(out["k02_feasibility"])),
+        preconditions=pre,
+        necessary=nec,
+        necessary_failing=[d["name"] for d in nec if not d["holds"]],
+        lambda_q=_num(out["lambda_q"]),
+        eps0=_num(out["eps0"]),
+        eps_d=_num(out["eps_d"]),
+        mu=_num(out["mu"]) if certified else None,
+        ball_check=None if cm.verbatim else dict(ratio=_num(out["ball_ratio"]), ok=bool(out["ball_check_ok"])),
+        q1_error_bound=_num(out["q1_error_bound"]) if certified else None,
+        **extra,
+    )
+
+
+def _search(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dict]:
+    """The mode's gains and constants, and what the search did."""
+    cm = cfg.check
+    coarse = bounds.subsample_time(cm.search_time_grid)
+    key = jax.random.PRNGKey(cfg.seed)
+    opts = dict(steps=cm.search_steps, starts=cm.search_starts, margin=cm.margin,
+                delta_mode=cm.delta_mode, verbatim=cm.verbatim)
+    info = dict(steps=cm.search_steps, starts=cm.search_starts, time_grid=cm.search_time_grid,
+                seed=cfg.seed, margin=cm.margin)
+    if cm.mode == "check":
+        if cm.search:
+            c, best = search_constants(coarse, k, c, key, **opts)
+            info["best_min_ratio_on_search_grid"] = _num(best)
+        return k, c, dict(search=info if cm.search else None, constants_source="search" if cm.search else "config")
+    configured = evaluate(bounds, k, c, delta_mode=cm.delta_mode, verbatim=cm.verbatim)
+    before = dict(gains=dict(zip(GAIN_NAMES, map(float, k))), certified=bool(configured["certified"]),
+                  min_ratio=_num(configured["min_ratio"]))
+    if cm.mode == "min_gains_joint" or cm.search:
+        k_joint, c = min_gains_joint(coarse, k, c, key, **opts)
+        k = k_joint
+    if cm.mode == "min_gains_sequential":
+        k = jax.jit(lambda c_: sequential_gains(bounds, c_, margin=cm.margin, delta_mode=cm.delta_mode,
+                                                verbatim=cm.verbatim))(c)
+    source = "search" if (cm.mode == "min_gains_joint" or cm.search) else "config"
+    return k, c, dict(search=info if source == "search" else None, constants_source=source,
+                      configured=before, sum_log_gains=float(jnp.sum(jnp.log(k))))
+
+
+def run(cfg: Config, outdir: Path) -> dict:
+    validate(cfg)
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    bounds = bounds_from_config(cfg)
+    k, c, extra = _search(cfg, bounds, _gains(cfg), _constants(cfg))
+    out = evaluate(bounds, k, c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
+    if cfg.controller.kind != "observer":
+        extra["note"] = (f"controller.kind={cfg.controller.kind}: Theorem 3.1 is about the observer "
+                         "controller; checked for it with these gains")
+    rep = report(cfg, bounds, k, c, out, extra)
+    (outdir / "check.json").write_text(json.dumps(rep, indent=2) + "\n")
+    print(table(rep))
+    return rep
+
+
+# ---- the table -----------------------------------------------------------------------------------
+
+
+def _g(x) -> str:
+    return "-" if x is None else f"{x:.4g}"
+
+
+def _line(title: str, d: dict) -> str:
+    return f"{title:<10}" + "  ".join(f"{k}={_g(v)}" for k, v in d.items())
+
+
+def table(rep: dict) -> str:
+    """The report as readable text."""
+    fixes = (f"verbatim (not applied: {', '.join(rep['fixes_not_applied'])})" if rep["verbatim"]
+             else "fixes F1-F12 applied")
+    L = [f"Theorem 3.1 check: {rep['experiment']} ({rep['robot']}), mode={rep['mode']}, "
+         f"deltas={rep['delta_mode']}, {fixes}"]
+    if "note" in rep:
+        L.append(f"note: {rep['note']}")
+    b = rep["bounds"]
+    L += [_line("plant", {k: b[k] for k in PLANT_NAMES}),
+          _line("reference", {k: b[k] for k in REFERENCE_NAMES}),
+          _line("initial", rep["initial"]),
+          _line("gains", rep["gains"]),
+          _line("constants", rep["constants"]) + f"  ({rep['constants_source']})",
+          _line("weights", rep["weights"]),
+          _line("V", {"V_max": rep["v_max"], "tau1_bar": rep["tau_bar"][0], "tau2_bar": rep["tau_bar"][1]})]
+    r = rep["region"]
+    L += [_line("region", {**r["radii"], **r["ranges"]}),
+          _line("", {k: r[k] for k in ("M1", "M2", "M3", "eps4", "eps5", "eps6", "eps_d")}),
+          _line("A6", r["b"]),
+          _line("deltas", rep["deltas"]),
+          _line("O", rep["O"]), ""]
+    L.append(f"{'condition (45)':<22}{'required':>12}{'actual':>12}{'ratio':>10}{'Q entry':>12}")
+    for d in rep["conditions"]:
+        mark = "" if (d["ratio"] or 0) > 1 else "  FAILS"
+        L.append(f"{d['name']:<22}{_g(d['required']):>12}{_g(d['actual']):>12}{_g(d['ratio']):>10}"
+                 f"{_g(d['Q']):>12}{mark}")
+    iv = rep["k02_interval"]
+    if iv is not None:
+        L.append(f"k02 interval (F1): ({_g(iv['lower'])}, {_g(iv['upper'])})"
+                 + ("" if iv["feasible"] else "  EMPTY"))
+    L.append("")
+    L.append("preconditions: " + ", ".join(
+        f"{d['name']} ({_g(d['actual'])}) {'ok' if d['holds'] else 'FAILS'}" for d in rep["preconditions"]))
+    L.append(f"{'necessary (F12)':<58}{'required':>12}{'actual':>12}")
+    for d in rep["necessary"]:
+        L.append(f"{d['name']:<58}{_g(d['required']):>12}{_g(d['actual']):>12}"
+                 f"{'' if d['holds'] else '  FAILS'}")
+    L.append("")
+    if rep["certified"]:
+        ball = rep["ball_check"]
+        L.append(f"CERTIFIED (min ratio {_g(rep['min_ratio'])}): lambda_q={_g(rep['lambda_q'])} "
+                 f"eps0={_g(rep['eps0'])} eps_d={_g(rep['eps_d'])} mu={_g(rep['mu'])} "
+                 f"|q1-qr| <= {_g(rep['q1_error_bound'])}")
+        if ball is not None:
+            L.append(f"ball post-check (F11): V_max / (sup V on mu-ball + sup V_P on R) = "
+                     f"{_g(ball['ratio'])} {'ok' if ball['ok'] else 'FAILS'}")
+    else:
+        L.append(f"NOT certified: min ratio {_g(rep['min_ratio'])}; failing: {', '.join(rep['failing'])}")
+    if rep.get("configured") is not None:
+        cfg_ = rep["configured"]
+        L.append(f"configured gains: certified={cfg_['certified']} min ratio {_g(cfg_['min_ratio'])}; "
+                 f"sum log gains found: {_g(rep['sum_log_gains'])}")
+    return "\n".join(L)
