@@ -1,7 +1,5 @@
 """The closed loop against the high-accuracy references, and the batch semantics of the scan."""
 
-import dataclasses
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -63,15 +61,19 @@ def test_convergence_order_on_nominal_case():
 def test_switch_placement_beats_blind_stepping():
     ref = reference("E41")
     e = {}
-    for mode in ("blind", "corrected"):
-        res, s = _run("single_link", f"sim.switching={mode}", "sim.t_end=8")
+    for mode in ("blind", "corrected"):  # full 20 s: "corrected" reuses the five cases' program
+        res, s = _run("single_link", f"sim.switching={mode}")
         e[mode] = _max_q1_error(res, s, ref)
     assert e["corrected"] < e["blind"] / 20, e
 
 
-def _members(experiment, variations, t_end=2.0):
-    """Single-member params varied per dict in ``variations`` (keys: gains, tau, scales)."""
-    robot, controller, params, settings = build(compose(experiment, f"sim.t_end={t_end}"))
+# Batch semantics, all on one program shape family: two_link, 2 s, delays up to 2 s.
+SHORT = "sim.t_end=2"
+
+
+def _members(variations):
+    """Single-member params of two_link, varied per dict (keys: gains, tau, scales)."""
+    robot, controller, params, settings = build(compose("two_link", SHORT))
     out = []
     for v in variations:
         p = params
@@ -81,8 +83,14 @@ def _members(experiment, variations, t_end=2.0):
             p = p.replace(plant=p.plant.replace(tau=jnp.asarray(v.get("tau", p.plant.tau), float),
                                                 scales=jnp.asarray(v.get("scales", p.plant.scales), float)))
         out.append(p)
-    settings = dataclasses.replace(settings, tau_max=2.0)
     return robot, controller, out, settings
+
+
+def _batch_and_singles(variations):
+    """The batch run whole, and the same members one at a time (chunk_size=1: a loop of single runs)."""
+    robot, controller, members, settings = _members(variations)
+    kw = dict(controller=controller, settings=settings)
+    return simulate(robot, stack(members), **kw).metrics, simulate(robot, stack(members), chunk_size=1, **kw).metrics
 
 
 def _assert_same(a, b):
@@ -91,40 +99,45 @@ def _assert_same(a, b):
 
 
 def test_batch_equals_loop_of_single_runs_with_per_member_delays():
-    variations = [
+    batch, singles = _batch_and_singles([
         {},
         {"gains": [3.0, 12.0, 25.0, 30.0, 50.0, 70.0]},
         {"tau": [0.3, 1.7]},
         {"tau": [0.0123, 0.5], "scales": [2.0, 0.5, 1.5]},
-    ]
-    robot, controller, members, settings = _members("two_link", variations)
-    batch = simulate(robot, stack(members), controller=controller, settings=settings).metrics
-    for i, p in enumerate(members):
-        single = simulate(robot, broadcast(p, 1), controller=controller, settings=settings).metrics
-        _assert_same({k: v[i : i + 1] for k, v in batch.items()}, single)
-    # Chunking changes nothing.
-    chunked = simulate(robot, stack(members), controller=controller, settings=settings, chunk_size=3).metrics
-    _assert_same(batch, chunked)
+    ])
+    _assert_same(batch, singles)
+    assert len(np.unique(batch["rms_error"])) == 4  # the members really differ
+
+
+def test_diverging_member_is_flagged_and_others_unchanged():
+    batch, singles = _batch_and_singles([
+        {}, {"gains": [2.0, 10.0, 20.0, 30.0, 40.0, 6000.0]}, {"tau": [0.5, 1.0]}, {"scales": [0, 0, 0]},
+    ])
+    assert batch["status"][1] != OK and np.all(batch["status"][[0, 2, 3]] == OK)
+    _assert_same(batch, singles)
+    stats = summarize(batch)
+    assert stats["failures"] == 1 and np.isfinite(stats["rms_error_mean"])
+    assert np.isinf(batch["rms_error"][1])  # a failed member reports no number to average
 
 
 def test_delay_off_the_grid_matches_finer_grid():
     """tau = 1.0005 s is not a multiple of dt = 1 ms; at dt = 0.5 ms it is."""
-    coarse, s1 = _run("single_link", "plant.tau1=1.0005", "plant.tau2=1.9995", "sim.t_end=6")
-    fine, s2 = _run("single_link", "plant.tau1=1.0005", "plant.tau2=1.9995", "sim.t_end=6",
-                    "sim.dt=0.0005", "sim.save_every=0.001")
-    assert np.abs(coarse.trajectories["q1"] - fine.trajectories["q1"]).max() < 1e-7
-    # and the delay matters at this resolution: the on-grid delays give a visibly different run
-    base, _ = _run("single_link", "sim.t_end=6")
-    assert np.abs(coarse.trajectories["q1"] - base.trajectories["q1"]).max() > 1e-5
+    off = ("plant.tau1=1.0005", "plant.tau2=0.9995", "sim.tau_max=2", SHORT)
+    coarse, _ = _run("two_link", *off)
+    fine, _ = _run("two_link", *off, "sim.dt=0.0005", "sim.save_every=0.001")
+    assert np.abs(coarse.trajectories["q1"] - fine.trajectories["q1"]).max() < 1e-8
+    # and the half-step shift of the delays is resolved: on-grid delays give a different run
+    on, _ = _run("two_link", "plant.tau1=1.0", "plant.tau2=1.0", "sim.tau_max=2", SHORT)
+    assert np.abs(coarse.trajectories["q1"] - on.trajectories["q1"]).max() > 1e-7
 
 
-def test_diverging_member_is_flagged_and_others_unchanged():
-    variations = [{}, {"gains": [2.0, 10.0, 20.0, 30.0, 40.0, 6000.0]}, {"tau": [0.5, 1.0]}]
-    robot, controller, members, settings = _members("two_link", variations, t_end=1.0)
-    batch = simulate(robot, stack(members), controller=controller, settings=settings).metrics
-    assert batch["status"][1] != OK and batch["status"][0] == OK and batch["status"][2] == OK
-    for i in (0, 2):
-        single = simulate(robot, broadcast(members[i], 1), controller=controller, settings=settings).metrics
-        _assert_same({k: v[i : i + 1] for k, v in batch.items()}, single)
-    stats = summarize(batch)
-    assert stats["failures"] == 1 and np.isfinite(stats["rms_error_mean"])
+def test_float32_is_safe_for_the_measures():
+    """float32 (sim.precision=float32) stays within the 1e-5 rad target and 0.5 % on the measures."""
+    ref = reference("E42")
+    robot, controller, params, settings = build(compose("two_link"))
+    res = simulate(robot, broadcast(params, 1), controller=controller, settings=settings,
+                   trajectories=True, dtype=jnp.float32)
+    assert res.trajectories["q1"].dtype == np.float32
+    assert _max_q1_error(res, settings, ref) < 1e-5
+    np.testing.assert_allclose(res.metrics["rms_error"][0], ref["metrics"]["rms_e_10_20"], rtol=5e-3)
+    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], ref["metrics"]["ub_max_abs_e_10_20"], rtol=5e-3)

@@ -54,8 +54,11 @@ def test_single_link_F0_derivatives_closed_form(omega):
     # F0 = M0 qr'' + mgl0 sin(qr) + K0 qr, qr = sin(w t): differentiate by hand.
     M0, mgl, K0 = 1.0, 10.0, 100.0
     theta0 = jnp.asarray(SINGLE_LINK.theta0)
-    for t in np.linspace(0, 7, 15):
-        s = reference_sample(SINGLE_LINK.plant, _single_link_ref(omega), theta0, jnp.asarray(t))
+    ts = np.linspace(0, 7, 15)
+    sample = jax.jit(jax.vmap(lambda t: reference_sample(SINGLE_LINK.plant, _single_link_ref(omega), theta0, t)))
+    got = sample(jnp.asarray(ts))
+    for i, t in enumerate(ts):
+        s = jax.tree.map(lambda a: a[i], got)
         q, qd, qdd = np.sin(omega * t), omega * np.cos(omega * t), -omega**2 * np.sin(omega * t)
         q3, q4 = -omega**3 * np.cos(omega * t), omega**4 * np.sin(omega * t)
         F0 = M0 * qdd + mgl * np.sin(q) + K0 * q
@@ -70,8 +73,10 @@ def test_two_link_F0_derivatives_finite_differences():
     theta0 = jnp.asarray(TWO_LINK.theta0)
     F0 = jax.jit(feedforward(TWO_LINK.plant, ref, theta0))
     h = 1e-4
-    for t in np.linspace(0.1, 9, 9):
-        s = reference_sample(TWO_LINK.plant, ref, theta0, jnp.asarray(t))
+    ts = np.linspace(0.1, 9, 9)
+    got = jax.jit(jax.vmap(lambda t: reference_sample(TWO_LINK.plant, ref, theta0, t)))(jnp.asarray(ts))
+    for i, t in enumerate(ts):
+        s = jax.tree.map(lambda a: a[i], got)
         fm, f0, fp = (np.asarray(F0(jnp.asarray(t + d))) for d in (-h, 0.0, h))
         np.testing.assert_allclose(s.F0, f0, rtol=1e-13)
         np.testing.assert_allclose(s.F0_d, (fp - fm) / (2 * h), rtol=1e-6, atol=1e-6)
