@@ -1,0 +1,125 @@
+"""Figures that put Theorem 3.1 beside the measurements. Each function takes arrays and returns a
+matplotlib Figure; saving is the caller's.
+
+The theory is drawn only where it says something: mu only where the gains are certified, the
+certified range shaded; when nothing in range is certified the legend and title say so, and the
+smallest ratio of the chain (certified iff >= 1) shows how far away the certificate is.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from jaxtyping import Bool, Float  # noqa: E402
+
+THEORY_COLORS = ("tab:green", "tab:purple", "tab:brown")
+
+
+def _spans(x: Float[np.ndarray, " X"], mask: Bool[np.ndarray, " X"]) -> list[tuple[float, float]]:
+    """Runs of consecutive True as (first x, last x)."""
+    runs, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        if start is not None and (not m or i == len(mask) - 1):
+            runs.append((x[start], x[i if m else i - 1]))
+            start = None
+    return runs
+
+
+def bound_and_theory(band: dict, theory: dict[str, dict], key: str, title: str = ""):
+    """Measured ultimate bound against one axis beside the theorem's mu, on log axes.
+
+    ``band``: :func:`fjtune.study.tables.bands` (x, median, p5, p95, max, failures, count);
+    ``theory``: per delta mode, ``certified``, ``min_ratio`` and ``mu`` at ``band["x"]``. Top:
+    the p5-p95 band, median and max over the bounded samples, a cross at the top edge (with
+    failed/total) wherever samples diverge, mu where certified and the certified range shaded.
+    Bottom: each mode's smallest ratio against the threshold 1.
+    """
+    x = band["x"]
+    fig, (ax, axr) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True, height_ratios=(3, 2))
+    ax.fill_between(x, band["p5"], band["p95"], alpha=0.25, label="measured p5-p95")
+    ax.plot(x, band["median"], "o-", lw=1.5, label="measured median")
+    ax.plot(x, band["max"], "v", ms=5, label="measured max")
+    failed = band["failures"] > 0
+    if failed.any():
+        # axis-relative height: diverged samples have no finite bound to plot
+        ax.plot(x[failed], np.full(failed.sum(), 0.96), "x", color="tab:red", ms=8, mew=2,
+                transform=ax.get_xaxis_transform(), label="samples diverge (failed/total)")
+        for xi, f, n in zip(x[failed], band["failures"][failed], band["count"][failed]):
+            ax.annotate(f"{f}/{n}", (xi, 0.96), xycoords=ax.get_xaxis_transform(), xytext=(0, -12),
+                        textcoords="offset points", fontsize=7, ha="center", color="tab:red")
+    none_certified = []
+    for (mode, th), color in zip(theory.items(), THEORY_COLORS):
+        cert = np.asarray(th["certified"], bool)
+        if cert.any():
+            ax.plot(x[cert], th["mu"][cert], "s--", color=color, lw=1.5, label=f"theory mu ({mode} deltas)")
+            for lo, hi in _spans(x, cert):
+                ax.axvspan(lo, hi, color=color, alpha=0.12)
+        else:
+            none_certified.append(mode)
+        axr.plot(x, th["min_ratio"], "s-", color=color, ms=4, label=f"{mode} deltas")
+    if none_certified:
+        # an empty line, so the legend says it
+        ax.plot([], [], " ", label=f"nothing certified in range ({', '.join(none_certified)} deltas)")
+    ax.set_yscale("log")
+    ax.set_ylabel("ultimate bound |e| [rad]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="lower left")
+    axr.axhline(1.0, color="k", lw=1, ls=":", label="certified iff >= 1")
+    axr.set_yscale("log")
+    axr.set_ylabel("theorem's smallest ratio")
+    axr.grid(alpha=0.3, which="both")
+    axr.legend(fontsize=7)
+    axr.set_xscale("log")
+    axr.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    axr.set_xlabel(key)
+    fig.suptitle(title + ("" if not none_certified else "\n(no certified gains in range)"), fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _edges(v: Float[np.ndarray, " X"]) -> np.ndarray:
+    """Cell edges of a log-spaced axis (geometric midpoints, ends mirrored)."""
+    v = np.asarray(v, float)
+    if v.size == 1:
+        return np.array([v[0] / 1.5, v[0] * 1.5])
+    mid = np.sqrt(v[1:] * v[:-1])
+    return np.concatenate([[v[0] ** 2 / mid[0]], mid, [v[-1] ** 2 / mid[-1]]])
+
+
+def bounded_fraction_map(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"],
+                         ok_fraction: Float[np.ndarray, "Y X"], certified: Bool[np.ndarray, "Y X"],
+                         xkey: str, ykey: str, title: str = "", mark: tuple[float, float] | None = None):
+    """Fraction of samples that stay bounded over two log axes, the certified region outlined
+    (or a note when it is empty in range); ``mark``: a point to star (the paper's gains)."""
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    mesh = ax.pcolormesh(_edges(x), _edges(y), ok_fraction, vmin=0, vmax=1, cmap="RdYlGn")
+    fig.colorbar(mesh, ax=ax, label="fraction of samples bounded (status ok)")
+    for (j, i), f in np.ndenumerate(ok_fraction):
+        ax.text(x[i], y[j], f"{f:.2f}", ha="center", va="center", fontsize=7)
+    cert = np.asarray(certified, bool)
+    if cert.all():
+        note = "every point certified"
+    elif cert.any():
+        ax.contour(x, y, cert.astype(float), levels=[0.5], colors="k", linewidths=2)
+        ax.plot([], [], "k-", lw=2, label="certified region boundary")
+        note = f"{int(cert.sum())}/{cert.size} points certified"
+    else:
+        note = "no certified gains in range"
+    if mark is not None:
+        ax.plot(*mark, "*", color="tab:blue", ms=14, mec="k", label="paper's gains")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # no crowded minor labels
+    ax.set_xlabel(xkey)
+    ax.set_ylabel(ykey)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(f"{title}\n({note})", fontsize=10)
+    fig.tight_layout()
+    return fig

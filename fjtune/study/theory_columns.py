@@ -1,0 +1,40 @@
+"""Theorem 3.1 beside a sweep's measurements: ``certified``, ``min_ratio`` and ``mu`` per gain vector.
+
+The theorem's gain-free bounds are computed once from the config (:func:`bounds_from_config`),
+then :func:`fjtune.theory.certify` runs vectorised over the grid's gain vectors with the
+configured free constants (``check.constants``) and delta mode (``check.delta_mode``).
+
+The bounds are those of the configured plant (its delays, or ``check.tau_bar``, and its
+uncertainty scales): axes that change the plant and the Monte-Carlo draws are not reflected,
+only the gains are.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
+
+from ..config import Config
+from ..theory import CONSTANT_NAMES, Bounds, bounds_from_config, certify
+
+THEORY_COLUMNS = ("certified", "min_ratio", "mu")
+
+
+def theory_columns(cfg: Config, gains: Float[np.ndarray, "P 6"], bounds: Bounds | None = None) -> dict[str, np.ndarray]:
+    """``certified`` (bool), ``min_ratio`` and ``mu`` (NaN where not certified), each (P,).
+
+    ``bounds``: :func:`bounds_from_config` of ``cfg``, when the caller already has it (computing
+    it is most of the cost, and it does not depend on the gains or the delta mode).
+    """
+    constants = jnp.asarray([float(getattr(cfg.check.constants, n)) for n in CONSTANT_NAMES])
+    out = certify(bounds if bounds is not None else bounds_from_config(cfg), jnp.asarray(gains, float), constants,
+                  delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
+    return {k: np.asarray(out[k]) for k in THEORY_COLUMNS}
+
+
+def with_theory(cfg: Config, gains: Float[np.ndarray, "P 6"], rows: list[dict]) -> list[dict]:
+    """Per-point summary rows with the three theory columns appended (``gains`` row-aligned)."""
+    cols = theory_columns(cfg, gains)
+    return [r | {"certified": bool(cols["certified"][p]), "min_ratio": float(cols["min_ratio"][p]),
+                 "mu": float(cols["mu"][p])} for p, r in enumerate(rows)]

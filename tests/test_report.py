@@ -1,0 +1,125 @@
+"""The report: theory columns against certify, the theory figures' artists, the CLI without an
+experiment, and a tiny report whose README links only images that exist.
+
+The theory runs at check.time_grid=256 and the simulations over 0.2 s in chunks of 8 (the
+sweep tests' program shape), so compiled programs come from the persistent cache.
+"""
+
+from __future__ import annotations
+
+import re
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from matplotlib.contour import ContourSet
+
+import fjtune  # noqa: F401  (float64, compilation cache)
+from fjtune.cli import compose_jobs
+from fjtune.report import run as report
+from fjtune.report import theory_figures
+from fjtune.sim.problem import GAIN_NAMES
+from fjtune.study.theory_columns import theory_columns, with_theory
+from fjtune.theory import CONSTANT_NAMES, bounds_from_config, certify
+
+FAST_THEORY = "check.time_grid=256"
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return compose_jobs("sweep", ["+experiment=single_link", FAST_THEORY])[0][0]
+
+
+def test_theory_columns_match_certify(cfg):
+    paper = np.array([getattr(cfg.gains, g) for g in GAIN_NAMES])
+    broken = paper.copy()
+    broken[GAIN_NAMES.index("k4")] = 1.0  # k4 > 2 k3 is necessary: this breaks it
+    gains = np.stack([paper, 10 * paper, broken])
+    got = theory_columns(cfg, gains)
+    constants = jnp.asarray([getattr(cfg.check.constants, n) for n in CONSTANT_NAMES])
+    want = certify(bounds_from_config(cfg), jnp.asarray(gains), constants, delta_mode=cfg.check.delta_mode)
+    assert set(got) == {"certified", "min_ratio", "mu"}
+    for k in got:
+        assert got[k].shape == (3,)
+        np.testing.assert_array_equal(got[k], np.asarray(want[k]))
+    assert not got["certified"][2] and np.isnan(got["mu"][2]) and got["min_ratio"][2] < 1
+    assert np.all(np.isnan(got["mu"][~got["certified"]]))
+    rows = with_theory(cfg, gains, [{"point": p} for p in range(3)])
+    assert [r["certified"] for r in rows] == got["certified"].tolist()
+
+
+def _band(x, failures):
+    med = 1e-2 * x ** -1.0
+    return {"x": x, "median": med, "p5": med / 2, "p95": med * 2, "max": med * 3,
+            "failures": np.asarray(failures), "count": np.full(len(x), 8)}
+
+
+def test_bound_and_theory_artists():
+    x = np.geomspace(0.5, 8, 5)
+    theory = {"tight": {"certified": np.array([0, 0, 1, 1, 0], bool), "min_ratio": np.array([.1, .5, 1.2, 2, .9]),
+                        "mu": np.array([np.nan, np.nan, 1e3, 1e2, np.nan])},
+              "printed": {"certified": np.zeros(5, bool), "min_ratio": np.full(5, 1e-3), "mu": np.full(5, np.nan)}}
+    fig = theory_figures.bound_and_theory(_band(x, [0, 0, 0, 2, 8]), theory, "gains.scale")
+    ax, axr = fig.axes
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "theory mu (tight deltas)" in labels
+    assert "nothing certified in range (printed deltas)" in labels
+    assert "samples diverge (failed/total)" in labels
+    # median, max, divergence marks, mu (tight), the empty legend entry
+    assert len(ax.get_lines()) == 5
+    assert len(ax.patches) == 1  # one certified span (x[2]..x[3])
+    assert len(axr.get_lines()) == 3  # two modes' ratios and the threshold
+    assert ax.get_yscale() == axr.get_xscale() == "log"
+    assert "no certified" in fig._suptitle.get_text()
+
+
+def test_bound_and_theory_nothing_certified_says_so():
+    x = np.geomspace(1, 4, 3)
+    none = {"certified": np.zeros(3, bool), "min_ratio": np.full(3, 0.01), "mu": np.full(3, np.nan)}
+    fig = theory_figures.bound_and_theory(_band(x, [0, 0, 0]), {"tight": none}, "gains.k2", "t")
+    ax = fig.axes[0]
+    assert not ax.patches
+    assert len(ax.get_lines()) == 3  # median, max, the note
+    assert "no certified gains in range" in fig._suptitle.get_text()
+
+
+def test_bounded_fraction_map():
+    x, y = np.geomspace(10, 100, 4), np.geomspace(1, 10, 3)
+    ok = np.linspace(0, 1, 12).reshape(3, 4)
+    cert = np.zeros((3, 4), bool)
+    cert[1:, 2:] = True
+    fig = theory_figures.bounded_fraction_map(x, y, ok, cert, "gains.k4", "gains.k2", "m", mark=(40, 3))
+    ax = fig.axes[0]
+    assert len(ax.texts) == 12  # every cell's fraction
+    assert any(type(c).__name__ == "QuadMesh" for c in ax.collections)
+    assert any(isinstance(c, ContourSet) for c in ax.collections)  # the certified region's outline
+    assert "4/12 points certified" in ax.get_title()
+    fig = theory_figures.bounded_fraction_map(x, y, ok, np.zeros((3, 4), bool), "gains.k4", "gains.k2")
+    assert "no certified gains in range" in fig.axes[0].get_title()
+
+
+def test_report_composes_without_experiment():
+    (c, out), = compose_jobs("report", [])
+    assert c.name == "report" and "report" in str(out)
+
+
+def test_results_dir_env(monkeypatch, tmp_path):
+    monkeypatch.setenv("FJTUNE_RESULTS_DIR", str(tmp_path))
+    assert report.results_dir() == tmp_path
+    monkeypatch.delenv("FJTUNE_RESULTS_DIR")
+    assert report.results_dir() == report.RESULTS_DIR
+
+
+def test_tiny_report_readme_links_exist(tmp_path):
+    sizes = report.Sizes(scale=(0.5, 300.0, 2), scale_seeds=4, gain_points=2, gain_seeds=4, map_points=2,
+                         map_seeds=2, montecarlo_seeds=8, chunk=8)
+    report.build_report(tmp_path, sizes, cases=("single_link",), examples=("single_link",),
+                        overrides=("sim.t_end=0.2", FAST_THEORY))
+    text = (tmp_path / "README.md").read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert len(links) == 1 + 6 + 1 + 1 + 1  # panels, scale + six gains, map, histograms
+    for link in links:
+        assert (tmp_path / link).is_file(), link
+    assert "NOT certified" in text
+    header = (tmp_path / "tables" / "single_link_scale.csv").read_text().splitlines()[0]
+    assert {"certified_tight", "min_ratio_tight", "mu_printed"} <= set(header.split(","))
