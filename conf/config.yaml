@@ -2,6 +2,7 @@
 # and range-checked by the structured schema in fjtune/config.py.
 defaults:
   - fjtune_schema
+  - sweep: gain_scale  # sweeps/sweep/*.yaml; an experiment may pick another, sweep=NAME wins
   - _self_
 
 name: ???
@@ -14,3 +15,11 @@ hydra:
     subdir: ${hydra:job.num}
   job:
     chdir: false
+  # The sweep specs live in the repository's sweeps/ (resolved to an absolute path by
+  # fjtune.study.config, so any working directory works).
+  searchpath:
+    - file://${fjtune.sweeps_dir:}
+  callbacks:
+    # After the last job of a multirun (-m): aggregate.csv in the sweep dir, one row per job.
+    aggregate:
+      _target_: fjtune.study.aggregate.AggregateJobs

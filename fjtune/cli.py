@@ -108,6 +108,13 @@ def job_overrides(overrides: list[str], multirun: bool) -> list[list[str]]:
     return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
 
 
+def default_name(verb: str, overrides: list[str]) -> list[str]:
+    """A verb whose module sets ``NEEDS_EXPERIMENT = False`` runs without +experiment (name=VERB)."""
+    needs = getattr(importlib.import_module(VERBS[verb].split(":")[0]), "NEEDS_EXPERIMENT", True)
+    given = any(o.lstrip("+~").split("=")[0] in ("experiment", "name") for o in overrides)
+    return overrides if needs or given else [*overrides, f"name={verb}"]
+
+
 def compose_jobs(verb: str, overrides: list[str], multirun: bool = False):
     """Compose and validate every job's config; raise FjtuneError on the first bad one."""
     from hydra import compose, initialize_config_dir
@@ -123,7 +130,7 @@ def compose_jobs(verb: str, overrides: list[str], multirun: bool = False):
     jobs = []
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
-            for ov in job_overrides(overrides, multirun):
+            for ov in job_overrides(default_name(verb, overrides), multirun):
                 cfg = compose("config", overrides=ov, return_hydra_config=True)
                 if OmegaConf.is_missing(cfg, "name"):
                     from .experiments import names
@@ -172,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
             compose_jobs(verb, overrides, multirun)
         except FjtuneError as e:
             _fail(str(e))
-    _hydra_main(verb, rest)
+    _hydra_main(verb, default_name(verb, rest))
 
 
 def _hydra_main(verb: str, rest: list[str]) -> None:

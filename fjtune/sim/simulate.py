@@ -16,6 +16,7 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
+from . import shard
 from .integrate import ClosedLoop, run_batch, time_signatures
 from .problem import SimParams, SimSettings, batch_size
 
@@ -64,7 +65,7 @@ def simulate(
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
     B = batch_size(params)
     size = chunk_size or chunk_size_for(robot, settings, trajectories, memory_budget_mb)
-    size = min(size, B)
+    size = shard.round_to_devices(min(size, B))  # an even split of every chunk over the devices
     starts = range(0, B, size)
     if progress:
         from tqdm.auto import tqdm
@@ -76,7 +77,8 @@ def simulate(
         m = batch_size(chunk)
         if m < size:  # pad with copies of the last member: one program for every chunk
             chunk = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), chunk)
-        out = jax.device_get(run_batch(loop, chunk, *time_signatures(chunk), trajectories))
+        sigs, idx = time_signatures(chunk)
+        out = shard.fetch(run_batch(loop, *shard.place(chunk, sigs, idx), trajectories))
         pieces.append(jax.tree.map(lambda a: a[:m], out))
     mets, trajs = (jax.tree.map(lambda *a: np.concatenate(a), *[p[j] for p in pieces]) for j in (0, 1))
     t = None

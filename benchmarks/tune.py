@@ -1,0 +1,338 @@
+"""Benchmark of gradient-based gain tuning on Example 4.2 (two links, dt = 1 ms, float64).
+
+    python benchmarks/tune.py                                  # every part (long on 2 cores)
+    python benchmarks/tune.py --parts grad naive               # only the gradient measurements
+    python benchmarks/tune.py --parts tune --steps 20 --train 4
+
+Parts; each runs in a fresh subprocess with an empty compilation cache, so that compile times
+and peak memory are its own:
+
+  grad      forward run vs the forward-sensitivity gradient w.r.t. the six gains, for --batch
+            Monte-Carlo members over --t-end s: run time and peak RSS during the run
+            (targets: gradient <= 3x the time and <= 2x the memory of the forward run)
+  naive     the same two beside jax.jacfwd and jax.grad (reverse mode) through the forward scan
+            (``run_batch``), at --naive-batch members over --naive-t-end s (reverse mode keeps
+            every step's residuals, so it does not fit the full size)
+  tune      --steps tuning steps (no early stop) on --train members over --t-end s (target:
+            100 steps in <= 5 min), then random search over the same log-gain box at equal
+            simulation budget (candidates = evaluations x the gradient/forward time ratio measured
+            on the training batch), and the paper's, the tuned and the random-search gains on
+            --heldout held-out members
+  tradeoff  tuning runs (--tradeoff-steps each) for every torque weight in --weights: held-out
+            RMS-error and RMS-torque ratios against the paper's gains
+
+Results are printed side by side and written to --out as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+PARTS = ("grad", "naive", "tune", "tradeoff")
+
+
+class PeakRSS:
+    """Peak resident memory while the block runs, sampled every 5 ms from /proc (ru_maxrss
+    would report the compiler's peak, which is not the run's)."""
+
+    def __enter__(self):
+        self.before = self.peak = _rss_mb()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self):
+        while not self._stop.wait(0.005):
+            self.peak = max(self.peak, _rss_mb())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, _rss_mb())
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _problem(batch: int, t_end: float, extra=()):
+    import numpy as np
+
+    from fjtune.cli import compose_jobs
+    from fjtune.config import build
+    from fjtune.control import CONTROLLERS
+    from fjtune.sim.integrate import ClosedLoop
+    from fjtune.study.montecarlo import draw
+
+    cfg = compose_jobs("tune", ["+experiment=two_link", f"sim.t_end={t_end}", *extra])[0][0]
+    robot, kind, base, settings = build(cfg)
+    params = draw(base, cfg.montecarlo, cfg.seed, np.arange(batch))
+    return cfg, robot, kind, base, settings, ClosedLoop(robot.plant, CONTROLLERS[kind], settings), params
+
+
+def _timed(compile_fn, run_fn) -> dict:
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = compile_fn()
+    t1 = time.perf_counter()
+    with PeakRSS() as mem:
+        t2 = time.perf_counter()
+        jax.block_until_ready(run_fn(compiled))
+        t3 = time.perf_counter()
+    return {"compile_s": t1 - t0, "run_s": t3 - t2, "rss_before_mb": mem.before, "rss_peak_mb": mem.peak}
+
+
+# ---- measurements (each in its own process) ------------------------------------------------
+
+
+def measure(kind: str, batch: int, t_end: float) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from fjtune.sim.integrate import run_batch, time_signatures
+    from fjtune.tune import objective, sensitivity
+
+    _, robot, _, base, settings, loop, params = _problem(batch, t_end)
+    params = params.replace(gains=jnp.broadcast_to(base.gains, params.gains.shape))
+    sigs, idx = time_signatures(params)
+    theta = jnp.log(base.gains)
+    free = tuple(range(6))
+
+    def measures(th):
+        m, _ = run_batch(loop, params.replace(gains=jnp.broadcast_to(jnp.exp(th), params.gains.shape)),
+                         sigs, idx, False)
+        return m["rms_error"], m["rms_torque"]
+
+    def cost(th):
+        e, u = measures(th)
+        return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
+
+    if kind == "forward":
+        r = _timed(lambda: run_batch.lower(loop, params, sigs, idx, False).compile(),
+                   lambda c: c(params, sigs, idx))
+    elif kind == "sensitivity":
+        r = _timed(lambda: sensitivity._batch.lower(loop, free, theta, params, sigs, idx).compile(),
+                   lambda c: c(theta, params, sigs, idx))
+    elif kind == "jacfwd":
+        f = jax.jit(jax.jacfwd(measures))
+        r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
+    elif kind == "grad":
+        f = jax.jit(jax.grad(cost))
+        r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
+    else:
+        raise ValueError(kind)
+    return {"kind": kind, "batch": batch, "t_end": t_end, **r}
+
+
+def tuning(a) -> dict:
+    """Tuning, random search at equal budget, and the held-out evaluation of both."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from fjtune.sim.simulate import simulate
+    from fjtune.study.montecarlo import draw
+    from fjtune.tune import objective, tune
+    from fjtune.tune.run import heldout_runs
+
+    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end)
+    held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
+    conf = dataclasses.replace(cfg.tune, steps=a.steps, patience=a.steps + 1)  # time every step
+    t0 = time.perf_counter()
+    tune(robot, train, settings=settings, controller=kind, config=dataclasses.replace(conf, steps=1))
+    warm = time.perf_counter() - t0  # compile and one evaluation
+    t0 = time.perf_counter()
+    res = tune(robot, train, settings=settings, controller=kind, config=conf, progress=True)
+    wall = time.perf_counter() - t0
+    evals = len(res.descent.costs)
+
+    # The gradient/forward time ratio on this very batch sets the random search's budget.
+    fwd = lambda p: simulate(robot, p, controller=kind, settings=settings).metrics
+    start = train.replace(gains=jnp.broadcast_to(jnp.asarray(res.start), train.gains.shape))
+    fwd(start)
+    t0 = time.perf_counter()
+    fwd(start)
+    forward_s = time.perf_counter() - t0
+    ratio = (wall / evals) / forward_s
+    n_cand = math.ceil(evals * ratio)
+    sp = res.space
+    lo, hi = sp.log_box
+    rng = np.random.default_rng(a.seed)
+    thetas = np.concatenate([sp.theta0[None], rng.uniform(lo, hi, (n_cand - 1, len(lo)))])
+    cands = np.stack([np.asarray(sp.gains(th)) for th in thetas])
+    B = int(train.gains.shape[0])
+    batch = jax.tree.map(lambda x: jnp.concatenate([x] * n_cand), train)
+    batch = batch.replace(gains=jnp.asarray(np.repeat(cands, B, axis=0)))
+    t0 = time.perf_counter()
+    m = fwd(batch)
+    random_s = time.perf_counter() - t0
+    costs = [float(objective.cost(res.objective, m["rms_error"][i * B:(i + 1) * B],
+                                  m["rms_torque"][i * B:(i + 1) * B], m["status"][i * B:(i + 1) * B] == 0))
+             for i in range(n_cand)]
+    best = int(np.argmin(costs))
+    gains = {"paper": res.start, "tuned": res.gains, "random": cands[best]}
+    heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
+    return {"train": a.train, "heldout": a.heldout, "t_end": a.t_end, "steps": a.steps, "evaluations": evals,
+            "warmup_s": warm, "wall_s": wall, "per_step_s": wall / evals, "forward_s": forward_s,
+            "grad_forward_ratio": ratio, "random_candidates": n_cand, "random_s": random_s,
+            "train_cost": {"start": float(res.descent.costs[0]), "tuned": res.descent.cost,
+                           "random": costs[best]},
+            "skipped": res.descent.skipped, "gains": {k: list(map(float, v)) for k, v in gains.items()},
+            "results": heldout}
+
+
+def tradeoff(a) -> dict:
+    import dataclasses
+
+    import numpy as np
+
+    from fjtune.study.montecarlo import draw
+    from fjtune.tune import tune
+    from fjtune.tune.run import heldout_runs
+
+    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end)
+    held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
+    rows = []
+    for w in a.weights:
+        conf = dataclasses.replace(cfg.tune, steps=a.tradeoff_steps, torque_weight=w)
+        res = tune(robot, train, settings=settings, controller=kind, config=conf)
+        h, _, _ = heldout_runs(robot, kind, settings, base, held, {"paper": res.start, "tuned": res.gains})
+        rows.append({"torque_weight": w, "evaluations": len(res.descent.costs), "gains": list(map(float, res.gains)),
+                     "rms_error_ratio": h["paper"]["rms_error"] / h["tuned"]["rms_error"],
+                     "rms_torque_ratio": h["tuned"]["rms_torque"] / h["paper"]["rms_torque"],
+                     "peak_torque_ratio": h["tuned"]["peak_torque"] / h["paper"]["peak_torque"],
+                     "failure_rate": h["tuned"]["failure_rate"], "heldout": h})
+    return {"steps": a.tradeoff_steps, "rows": rows}
+
+
+# ---- the parent: run the parts, print side by side -----------------------------------------
+
+
+def _child(args: list[str]) -> dict:
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache}  # cold: compile times are real
+        p = subprocess.run([sys.executable, __file__, *args], cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
+    if p.returncode:
+        raise SystemExit(f"benchmark child {args} failed ({p.returncode})")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _row(name: str, r: dict, ref: dict | None = None) -> str:
+    inc = r["rss_peak_mb"] - r["rss_before_mb"]
+    s = (f"  {name:<28}{r['run_s']:>9.2f}{r['compile_s']:>11.1f}{r['rss_peak_mb']:>10.0f}{inc:>10.0f}")
+    if ref is not None:
+        s += (f"{r['run_s'] / ref['run_s']:>9.2f}x{r['rss_peak_mb'] / ref['rss_peak_mb']:>7.2f}x"
+              f"{inc / max(ref['rss_peak_mb'] - ref['rss_before_mb'], 1e-9):>7.2f}x")
+    return s
+
+
+HEADER = (f"  {'':<28}{'run s':>9}{'compile s':>11}{'peak MB':>10}{'+run MB':>10}"
+          f"{'time':>10}{'peak':>8}{'+run':>8}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--t-end", type=float, default=20.0)
+    ap.add_argument("--naive-batch", type=int, default=16)
+    ap.add_argument("--naive-t-end", type=float, default=2.0)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--train", type=int, default=8)
+    ap.add_argument("--heldout", type=int, default=64)
+    ap.add_argument("--weights", type=float, nargs="*", default=[0.0, 2.0, 8.0])
+    ap.add_argument("--tradeoff-steps", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "tune.json")
+    ap.add_argument("--one", nargs="*", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one is not None:
+        kind = a.one[0]
+        out = (tuning(a) if kind == "tune" else tradeoff(a) if kind == "tradeoff"
+               else measure(kind, int(a.one[1]), float(a.one[2])))
+        print(json.dumps(out))
+        return
+
+    common = ["--t-end", str(a.t_end), "--train", str(a.train), "--heldout", str(a.heldout), "--steps",
+              str(a.steps), "--seed", str(a.seed), "--tradeoff-steps", str(a.tradeoff_steps),
+              "--weights", *map(str, a.weights)]
+    results = {"machine": f"{platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores",
+               "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": os.getloadavg()}
+    print(f"# fjtune tuning benchmark: two_link, dt = 1 ms, float64; {results['machine']}, {results['date']}, "
+          f"load average {results['load_average'][0]:.1f}", flush=True)
+
+    def save():
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(results, indent=1))
+
+    if "grad" in a.parts:
+        print(f"\ngradient w.r.t. the six gains, {a.batch} Monte-Carlo members, {a.t_end:g} s "
+              f"(targets: time <= 3x, memory <= 2x the forward run)\n{HEADER}", flush=True)
+        fwd = _child(["--one", "forward", str(a.batch), str(a.t_end)])
+        print(_row("forward run (run_batch)", fwd), flush=True)
+        sen = _child(["--one", "sensitivity", str(a.batch), str(a.t_end)])
+        print(_row("forward sensitivities", sen, fwd), flush=True)
+        results["grad"] = {"forward": fwd, "sensitivity": sen}
+        save()
+    if "naive" in a.parts:
+        nb, nt = str(a.naive_batch), str(a.naive_t_end)
+        print(f"\nnaive autodiff through the forward scan, {nb} members, {nt} s\n{HEADER}", flush=True)
+        rows = {}
+        for k, label in (("forward", "forward run (run_batch)"), ("sensitivity", "forward sensitivities"),
+                         ("jacfwd", "jax.jacfwd(run_batch)"), ("grad", "jax.grad(run_batch), reverse")):
+            rows[k] = _child(["--one", k, nb, nt])
+            print(_row(label, rows[k], None if k == "forward" else rows["forward"]), flush=True)
+        results["naive"] = rows
+        save()
+    if "tune" in a.parts:
+        print(f"\ntuning: {a.steps} steps on {a.train} members, {a.t_end:g} s (target: 100 steps <= 300 s)", flush=True)
+        r = _child(["--one", "tune", *common])
+        results["tune"] = r
+        save()
+        print(f"  {r['evaluations']} evaluations in {r['wall_s']:.0f} s ({r['per_step_s']:.2f} s/step; "
+              f"{r['per_step_s'] * 100:.0f} s per 100 steps = {r['per_step_s'] * 100 / 300:.2f}x the target), "
+              f"+{r['warmup_s']:.0f} s compile and first evaluation; {r['skipped']} skipped")
+        print(f"  a training forward run: {r['forward_s']:.2f} s; gradient/forward = {r['grad_forward_ratio']:.2f}; "
+              f"random search: {r['random_candidates']} candidates in {r['random_s']:.0f} s")
+        tc = r["train_cost"]
+        print(f"  training cost: start {tc['start']:.4g}, tuned {tc['tuned']:.4g}, random search {tc['random']:.4g}")
+        print(f"  held out ({a.heldout} members, mean)   {'paper':>10}{'tuned':>10}{'random':>10}")
+        h = r["results"]
+        for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate"):
+            print(f"  {k:<34}{h['paper'][k]:>10.4g}{h['tuned'][k]:>10.4g}{h['random'][k]:>10.4g}")
+        for k in ("tuned", "random"):
+            print(f"  {k}: rms_error paper/{k} = {h['paper']['rms_error'] / h[k]['rms_error']:.2f}x, "
+                  f"rms_torque {k}/paper = {h[k]['rms_torque'] / h['paper']['rms_torque']:.2f}x "
+                  f"(target >= 3x at <= 1.5x)")
+        print("  gains (k1 k2 k01 k3 k4 k02): " + "; ".join(
+            f"{k} " + " ".join(f"{g:.4g}" for g in v) for k, v in r["gains"].items()), flush=True)
+    if "tradeoff" in a.parts:
+        print(f"\ntrade-off over the torque weight ({a.tradeoff_steps} steps each, {a.train} members)", flush=True)
+        r = _child(["--one", "tradeoff", *common])
+        results["tradeoff"] = r
+        save()
+        print(f"  {'weight':>8}{'rms_error paper/tuned':>23}{'rms_torque tuned/paper':>24}{'peak torque':>13}{'failures':>10}")
+        for row in r["rows"]:
+            print(f"  {row['torque_weight']:>8g}{row['rms_error_ratio']:>22.2f}x{row['rms_torque_ratio']:>23.2f}x"
+                  f"{row['peak_torque_ratio']:>12.2f}x{row['failure_rate']:>10.3f}")
+    print(f"\n-> {a.out}")
+
+
+if __name__ == "__main__":
+    main()

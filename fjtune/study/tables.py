@@ -1,0 +1,76 @@
+"""The sweep's tables: one row per sample, one per grid point, and per-axis bands for figures.
+
+Statistics are over the members that finished (status ok); failures are counted beside them,
+never averaged in (their measures are inf).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+from jaxtyping import Float, Int
+
+from ..sim.metrics import METRIC_NAMES, OK, STATUS_NAMES, summarize
+from ..sim.problem import GAIN_NAMES
+from .grid import Grid
+
+
+def csv_text(rows: list[dict]) -> str:
+    """CSV with the first row's keys as header; floats in full precision (repr round-trips)."""
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=list(rows[0]) if rows else [], lineterminator="\n")
+    w.writeheader()
+    w.writerows({k: repr(v) if isinstance(v, float) else v for k, v in r.items()} for r in rows)
+    return out.getvalue()
+
+
+def sample_rows(grid: Grid, results: dict) -> list[dict]:
+    """samples.csv: the gains and delays simulated, the other swept values, the draw, the measures.
+
+    ``results``: per-sample ``gains`` (N, 6), ``tau`` (N, 2) and the engine's metrics.
+    """
+    ids = np.arange(len(results["status"]))
+    at = grid.points[grid.point_of(ids)]
+    others = [(a, k) for a, k in enumerate(grid.keys) if not k.startswith("gains.k") and k not in
+              ("plant.tau1", "plant.tau2")]
+    seeds = grid.seed_of(ids)
+    rows = []
+    for i in ids:
+        r = {"sample": int(i), "point": int(grid.point_of(i))}
+        r |= {g: float(results["gains"][i, j]) for j, g in enumerate(GAIN_NAMES)}
+        r |= {"tau1": float(results["tau"][i, 0]), "tau2": float(results["tau"][i, 1])}
+        r |= {k: float(at[i, a]) for a, k in others}
+        r["seed"] = int(seeds[i])
+        r |= {m: float(results[m][i]) for m in METRIC_NAMES}
+        r["status"] = STATUS_NAMES[int(results["status"][i])]
+        r["t_final"] = float(results["t_final"][i])  # when a failed run stopped
+        rows.append(r)
+    return rows
+
+
+def point_rows(grid: Grid, results: dict) -> list[dict]:
+    """summary.csv: each grid point's axis values and :func:`summarize` of its samples."""
+    points = grid.points
+    S = grid.per_point
+    return [{"point": p, **{k: float(points[p, a]) for a, k in enumerate(grid.keys)},
+             **summarize({m: results[m][p * S:(p + 1) * S] for m in (*METRIC_NAMES, "status")})}
+            for p in range(grid.n_points)]
+
+
+def bands(values: Float[np.ndarray, " N"], measure: Float[np.ndarray, " N"],
+          status: Int[np.ndarray, " N"]) -> dict[str, np.ndarray]:
+    """Per distinct value of one axis (pooling the other axes and the draws): median, p5, p95
+    and max of ``measure`` over the ok samples, and the failure count and sample count."""
+    xs = np.unique(values)
+    out = {k: np.full(len(xs), np.nan) for k in ("median", "p5", "p95", "max")}
+    out |= {"x": xs, "failures": np.zeros(len(xs), int), "count": np.zeros(len(xs), int)}
+    for j, x in enumerate(xs):
+        here = values == x
+        ok = measure[here & (status == OK)]
+        out["count"][j], out["failures"][j] = here.sum(), here.sum() - ok.size
+        if ok.size:
+            out["median"][j], out["max"][j] = np.median(ok), ok.max()
+            out["p5"][j], out["p95"][j] = np.percentile(ok, [5, 95])
+    return out

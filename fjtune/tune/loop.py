@@ -1,0 +1,130 @@
+"""Projected gradient descent with an optax optimiser: skip non-finite steps, stop on a plateau.
+
+The parameters live in a box (log-gain bounds); after every update they are projected back
+onto it. ``optax.apply_if_finite`` turns a step whose gradient is not finite into no step at
+all (counted in its state); a non-finite cost marks the gradient non-finite, so that a nan
+cost with a finite gradient is skipped too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Float
+
+from ..errors import FjtuneError
+
+OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = {
+    "adam": optax.adam,
+    "adamw": optax.adamw,
+    "amsgrad": optax.amsgrad,
+    "adabelief": optax.adabelief,
+    "nadam": optax.nadam,
+    "lion": optax.lion,
+    "rmsprop": optax.rmsprop,
+    "adagrad": optax.adagrad,
+    "yogi": optax.yogi,
+    "sgd": optax.sgd,
+}
+
+
+def optimizer(name: str, lr: float, clip_norm: float | None = None, max_bad_steps: int = 5):
+    """``apply_if_finite(chain(clip?, name(lr)))``; FjtuneError for an unknown name or bad number."""
+    if name not in OPTIMIZERS:
+        raise FjtuneError("tune.optimizer", name, f"must be one of {', '.join(OPTIMIZERS)}")
+    if not (math.isfinite(lr) and lr > 0):
+        raise FjtuneError("tune.lr", lr, "must be a finite number > 0")
+    if clip_norm is not None and not (math.isfinite(clip_norm) and clip_norm > 0):
+        raise FjtuneError("tune.clip_norm", clip_norm, "must be a finite number > 0 (or null)")
+    if max_bad_steps < 0:
+        raise FjtuneError("tune.max_bad_steps", max_bad_steps, "must be >= 0")
+    inner = OPTIMIZERS[name](lr)
+    if clip_norm is not None:
+        inner = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
+    return optax.apply_if_finite(inner, max_bad_steps)
+
+
+def check_budget(steps: int, patience: int, min_delta: float) -> None:
+    for key, v in (("tune.steps", steps), ("tune.patience", patience)):
+        if v < 1:
+            raise FjtuneError(key, v, "must be >= 1")
+    if not 0 <= min_delta < 1:
+        raise FjtuneError("tune.min_delta", min_delta, "must be in [0, 1)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Descent:
+    theta: Float[np.ndarray, " m"]  # the best iterate (lowest cost evaluated)
+    cost: float  # its cost
+    best_step: int
+    costs: Float[np.ndarray, " K"]  # the cost at every evaluated iterate
+    thetas: Float[np.ndarray, "K m"]
+    skipped: int  # steps apply_if_finite rejected
+    stopped_early: bool
+
+
+def descend(
+    evaluate: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    theta0: Float[np.ndarray, " m"],
+    box: tuple[np.ndarray, np.ndarray],
+    opt: optax.GradientTransformation,
+    steps: int,
+    *,
+    patience: int = 15,
+    min_delta: float = 1e-3,
+    progress: bool = False,
+    describe: Callable[[np.ndarray], str] = lambda th: "",
+) -> Descent:
+    """Up to ``steps`` evaluations of ``evaluate(theta) -> (cost, grad)``, an update after each.
+
+    Stops early once the best cost has not improved by ``min_delta`` times its magnitude for
+    ``patience`` evaluations in a row.
+    """
+    check_budget(steps, patience, min_delta)
+    lower, upper = (jnp.asarray(b) for b in box)
+
+    @jax.jit
+    def update(theta, state, cost, grad):
+        grad = jnp.where(jnp.isfinite(cost), grad, jnp.nan)
+        upd, state = opt.update(grad, state, theta)
+        return optax.projections.projection_box(optax.apply_updates(theta, upd), lower, upper), state
+
+    theta = jnp.clip(jnp.asarray(theta0), lower, upper)
+    state = opt.init(theta)
+    costs, thetas = [], []
+    best, best_step, since = math.inf, -1, 0
+    bar = range(steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(bar, desc="tune", unit="step")
+    for k in bar:
+        cost, grad = evaluate(theta)
+        cost = float(cost)
+        costs.append(cost)
+        thetas.append(np.asarray(theta))
+        if cost < best - min_delta * abs(best):
+            since = 0
+        else:
+            since += 1
+        if cost < best:
+            best, best_step = cost, k
+        if progress:
+            bar.set_postfix_str(f"cost={cost:.4g} best={best:.4g} {describe(np.asarray(theta))}")
+        if since >= patience or k == steps - 1:
+            break
+        theta, state = update(theta, state, cost, jnp.asarray(grad))
+    stopped = len(costs) < steps
+    if progress:
+        bar.close()
+    skipped = int(state.total_notfinite)
+    if best_step < 0:  # every cost non-finite: report the start
+        best_step = 0
+    return Descent(theta=thetas[best_step], cost=costs[best_step], best_step=best_step,
+                   costs=np.asarray(costs), thetas=np.stack(thetas), skipped=skipped, stopped_early=stopped)

@@ -1,0 +1,77 @@
+"""The search space: the free gains in log space, inside a box.
+
+Log space makes every gain positive by construction and gives the optimiser steps that are
+relative (a step of 0.05 changes a gain by about 5 %) whatever the gain's magnitude. Frozen
+gains are not parameters at all: the optimiser, the tangents and the box see only the free ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..errors import FjtuneError
+from ..sim.problem import GAIN_NAMES
+from .config import TuneConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Space:
+    start: Float[np.ndarray, "6"]  # gains at the start (frozen ones keep these)
+    lower: Float[np.ndarray, "6"]
+    upper: Float[np.ndarray, "6"]
+    free: tuple[int, ...]  # indices into GAIN_NAMES of the tuned gains
+
+    @property
+    def theta0(self) -> Float[np.ndarray, " m"]:
+        return np.log(self.start[list(self.free)])
+
+    @property
+    def log_box(self) -> tuple[Float[np.ndarray, " m"], Float[np.ndarray, " m"]]:
+        idx = list(self.free)
+        return np.log(self.lower[idx]), np.log(self.upper[idx])
+
+    def gains(self, theta: Float[Array, " m"]) -> Float[Array, "6"]:
+        """All six gains for the free log-gains ``theta`` (traceable)."""
+        return jnp.asarray(self.start).at[jnp.asarray(self.free, int)].set(jnp.exp(theta))
+
+
+def _six(key: str, v) -> np.ndarray:
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise FjtuneError(key, v, f"must be six finite numbers > 0, for {' '.join(GAIN_NAMES)}")
+    return arr
+
+
+def _factor(key: str, v: float, lo: float, hi: float) -> float:
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and lo < v < hi):
+        raise FjtuneError(key, v, f"must be a finite number in ({lo}, {hi})")
+    return float(v)
+
+
+def space_from(cfg: TuneConfig, default_start: Float[np.ndarray, "6"]) -> Space:
+    """The box and the free gains of ``cfg``; FjtuneError for a box that is empty or misses the start."""
+    start = _six("tune.start", cfg.start) if cfg.start is not None else np.asarray(default_start, float)
+    lower = (_six("tune.lower", cfg.lower) if cfg.lower is not None
+             else start * _factor("tune.lower_factor", cfg.lower_factor, 0.0, 1.0))
+    upper = (_six("tune.upper", cfg.upper) if cfg.upper is not None
+             else start * _factor("tune.upper_factor", cfg.upper_factor, 1.0, math.inf))
+    for i, g in enumerate(GAIN_NAMES):
+        if not lower[i] < upper[i]:
+            raise FjtuneError("tune.lower", list(lower), f"must be < tune.upper={list(upper)} ({g})")
+        if not lower[i] <= start[i] <= upper[i]:
+            raise FjtuneError("tune.start", list(start), f"{g}={start[i]} outside [{lower[i]}, {upper[i]}]")
+    unknown = [g for g in cfg.freeze if g not in GAIN_NAMES]
+    if unknown:
+        raise FjtuneError("tune.freeze", list(cfg.freeze), f"names must be among {', '.join(GAIN_NAMES)}")
+    free = tuple(i for i, g in enumerate(GAIN_NAMES) if g not in cfg.freeze)
+    if not free:
+        raise FjtuneError("tune.freeze", list(cfg.freeze), "leaves no gain to tune")
+    return Space(start=start, lower=lower, upper=upper, free=free)

@@ -1,0 +1,207 @@
+"""Gain tuning: gradients, the search space, the optax loop, the objective and the CLI verb.
+
+The simulation tests share one configuration (two_link, 1 s, 4 training members) with the
+CLI run, so that they share its compiled programs.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fjtune  # noqa: F401  (float64)
+from fjtune.cli import compose_jobs, main
+from fjtune.config import build
+from fjtune.control import CONTROLLERS
+from fjtune.sim.integrate import ClosedLoop
+from fjtune.sim.problem import GAIN_NAMES
+from fjtune.study.montecarlo import draw
+from fjtune.tune import TuneConfig, tune
+from fjtune.tune.loop import descend, optimizer
+from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
+from fjtune.tune.sensitivity import sensitivity_fn
+
+SHORT = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false"]
+TRAIN = 4
+
+
+def setup(overrides=()):
+    (c, _), = compose_jobs("tune", SHORT + list(overrides))
+    robot, kind, base, settings = build(c)
+    return c, robot, kind, base, settings, draw(base, c.montecarlo, c.seed, np.arange(TRAIN))
+
+
+# ---- gradients ---------------------------------------------------------------------------
+
+
+def test_sensitivities_match_central_differences():
+    c, robot, kind, base, settings, train = setup()
+    loop = ClosedLoop(robot.plant, CONTROLLERS[kind], settings)
+    measure = sensitivity_fn(loop, train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)),
+                             tuple(range(6)), TRAIN)
+    theta = np.log(np.asarray(base.gains))
+    s = measure(theta)
+    assert np.all(np.asarray(s.ok))
+    h = 1e-5  # in log-gain: truncation ~h^2, rounding ~1e-16 / h, both far below the tolerance
+    for j in range(6):
+        up, dn = measure(theta + h * np.eye(6)[j]), measure(theta - h * np.eye(6)[j])
+        for name in ("rms_error", "rms_torque"):
+            fd = (np.asarray(getattr(up, name)) - np.asarray(getattr(dn, name))) / (2 * h)
+            ad = np.asarray(getattr(s, f"d_{name}"))[:, j]
+            scale = np.max(np.abs(fd))
+            assert np.max(np.abs(ad - fd)) <= 1e-4 * scale, (name, GAIN_NAMES[j], ad, fd)
+
+
+# ---- the loop on a toy problem (no simulation) -------------------------------------------
+
+
+def test_apply_if_finite_skips_a_non_finite_step():
+    target = np.array([1.0, -2.0])
+    calls = []
+
+    def evaluate(theta):
+        calls.append(len(calls))
+        theta = np.asarray(theta)
+        g = 2 * (theta - target)
+        if len(calls) == 3:
+            return float("nan"), g  # a nan cost with a finite gradient: skipped all the same
+        if len(calls) == 5:
+            return 1.0, np.array([np.nan, 0.0])
+        return float(np.sum((theta - target) ** 2)), g
+
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    d = descend(evaluate, np.zeros(2), box, optimizer("adam", 0.1), steps=8, patience=100)
+    assert d.skipped == 2
+    th = d.thetas
+    np.testing.assert_array_equal(th[3], th[2])  # the update after evaluation 3 was no update
+    np.testing.assert_array_equal(th[5], th[4])
+    assert not np.array_equal(th[4], th[3]) and not np.array_equal(th[6], th[5])
+    assert np.all(np.isfinite(th))
+
+
+def test_projection_keeps_the_box_and_plateau_stops():
+    box = (np.array([-1.0, -1.0]), np.array([0.5, 1.0]))
+    d = descend(lambda th: (float(-np.sum(th)), -np.ones(2)), np.zeros(2), box, optimizer("sgd", 1.0),
+                steps=50, patience=3)
+    assert np.all(d.thetas >= box[0]) and np.all(d.thetas <= box[1])
+    np.testing.assert_allclose(d.theta, box[1])
+    assert d.stopped_early and len(d.costs) < 50
+
+
+# ---- objective ---------------------------------------------------------------------------
+
+
+def test_failed_member_costs_a_finite_penalty_with_finite_gradient():
+    obj = Objective(error="ise", torque_weight=0.3, failure_penalty=50.0, window=2.0)
+    e, u = jnp.array([0.1, jnp.inf, 0.2]), jnp.array([5.0, jnp.inf, 6.0])
+    ok = jnp.array([True, False, True])
+    costs = member_costs(obj, e, u, ok)
+    assert float(costs[1]) == 50.0 and np.all(np.isfinite(np.asarray(costs)))
+    J = jnp.array([[1.0, 0.0], [jnp.nan, jnp.inf], [0.0, 1.0]])
+    value, grad = value_and_grad(obj, e, u, ok, J, J)
+    assert np.isfinite(float(value)) and np.all(np.isfinite(np.asarray(grad)))
+    np.testing.assert_allclose(float(value), float(cost(obj, e, u, ok)))
+
+
+def test_cvar_is_the_mean_of_the_worst_fraction():
+    c = jnp.array([1.0, 5.0, 2.0, 4.0])
+    assert float(cvar(c, 0.0)) == pytest.approx(3.0)
+    assert float(cvar(c, 0.5)) == pytest.approx(4.5)
+    assert float(cvar(c, 0.75)) == pytest.approx(5.0)
+    assert float(cvar(c, 0.625)) == pytest.approx((5.0 + 0.5 * 4.0) / 1.5)
+
+
+# ---- tuning on a short horizon -----------------------------------------------------------
+
+
+def test_a_few_steps_reduce_the_training_cost():
+    c, robot, kind, base, settings, train = setup()
+    res = tune(robot, train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)), settings=settings,
+               controller=kind, config=TuneConfig(steps=4, lr=0.1, torque_weight=0.5))
+    d = res.descent
+    assert np.all(np.isfinite(d.costs))
+    assert d.cost < d.costs[0]
+    np.testing.assert_allclose(d.costs[0], 1.5)  # normalised at the start: 1 + torque_weight
+
+
+@pytest.fixture(scope="module")
+def frozen_boxed():
+    """One run with two gains frozen and a tight box that a large step must hit."""
+    c, robot, kind, base, settings, train = setup(["sim.t_end=0.2"])
+    cfg = TuneConfig(steps=3, lr=0.5, freeze=["k1", "k02"], lower_factor=0.97, upper_factor=1.02)
+    res = tune(robot, train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)), settings=settings,
+               controller=kind, config=cfg)
+    every = np.stack([np.asarray(res.space.gains(th)) for th in res.descent.thetas] + [res.gains])
+    return res, every
+
+
+def test_frozen_gains_stay_fixed(frozen_boxed):
+    res, every = frozen_boxed
+    assert res.space.free == (1, 2, 3, 4)
+    for i in (0, 5):
+        assert np.all(every[:, i] == res.start[i])
+
+
+def test_bounds_are_respected(frozen_boxed):
+    res, every = frozen_boxed
+    lo, hi = res.space.lower, res.space.upper
+    assert np.all(every >= lo * (1 - 1e-12)) and np.all(every <= hi * (1 + 1e-12))
+    assert np.all(res.gains >= lo) and np.all(res.gains <= hi)
+    free = list(res.space.free)
+    assert np.any(np.isclose(every[1:, free], lo[free]) | np.isclose(every[1:, free], hi[free]))
+
+
+# ---- the CLI verb ------------------------------------------------------------------------
+
+BAD = {
+    "empty box": ["tune.lower=[2,10,20,30,40,60]", "tune.upper=[3,10,30,40,50,70]"],
+    "start outside": ["tune.start=[1,10,20,30,40,60]", "tune.lower=[1.5,5,10,15,20,30]",
+                      "tune.upper=[4,20,40,60,80,120]"],
+    "objective": ["tune.error=max"],
+    "optimizer": ["tune.optimizer=newton"],
+    "no training": ["tune.train_seeds=0"],
+    "overlap": ["tune.train_seeds=8", "tune.heldout_start=4"],
+    "freeze": ["tune.freeze=[k9]"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_cli_bad_input_exits_2_with_one_line(case, tmp_path, capsys):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        main(["tune", "+experiment=two_link", *BAD[case], f"hydra.run.dir={out}"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error: tune.")
+    assert not out.exists()
+
+
+def test_cli_bad_input_in_a_fresh_process(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "fjtune", "tune", "+experiment=two_link", "tune.train_seeds=0",
+                        f"hydra.run.dir={out}"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_writes_tune_json(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", list(sys.argv))  # the CLI hands its own argv to Hydra
+    out = tmp_path / "run"
+    # In-process: the same programs as the tests above (a subprocess would compile them again).
+    main(["tune", *SHORT, "tune.steps=2", f"tune.train_seeds={TRAIN}", "tune.heldout_seeds=4",
+          f"hydra.run.dir={out}"])
+    data = json.loads((out / "tune.json").read_text())
+    for k in ("initial", "tuned"):
+        assert set(data[k]["gains"]) == set(GAIN_NAMES)
+        assert set(data[k]["heldout"]) >= {"rms_error", "ultimate_bound", "peak_torque", "rms_torque",
+                                           "failure_rate"}
+        assert all(np.isfinite(v) for v in data[k]["heldout"].values())
+    assert len(data["training"]["cost"]) == 2
+    for f in ("tune_cost.png", "tune_closed_loops.png", "history.npz"):
+        assert (out / f).stat().st_size > 0
