@@ -21,7 +21,8 @@ and peak memory are its own:
   tradeoff  tuning runs (--tradeoff-steps each) for every torque weight in --weights: held-out
             RMS-error and RMS-torque ratios against the paper's gains
 
-Results are printed side by side and written to --out as JSON.
+Results are printed side by side and written to --out as JSON. Beside wall time, "cpu s" is
+the process's CPU time: on a shared machine the wall time grows with the other jobs' load.
 """
 
 from __future__ import annotations
@@ -90,10 +91,11 @@ def _timed(compile_fn, run_fn) -> dict:
     compiled = compile_fn()
     t1 = time.perf_counter()
     with PeakRSS() as mem:
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         jax.block_until_ready(run_fn(compiled))
-        t3 = time.perf_counter()
-    return {"compile_s": t1 - t0, "run_s": t3 - t2, "rss_before_mb": mem.before, "rss_peak_mb": mem.peak}
+        t3, c3 = time.perf_counter(), time.process_time()
+    return {"compile_s": t1 - t0, "run_s": t3 - t2, "cpu_s": c3 - c2, "rss_before_mb": mem.before,
+            "rss_peak_mb": mem.peak}
 
 
 # ---- measurements (each in its own process) ------------------------------------------------
@@ -157,9 +159,9 @@ def tuning(a) -> dict:
     t0 = time.perf_counter()
     tune(robot, train, settings=settings, controller=kind, config=dataclasses.replace(conf, steps=1))
     warm = time.perf_counter() - t0  # compile and one evaluation
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = tune(robot, train, settings=settings, controller=kind, config=conf, progress=True)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     evals = len(res.descent.costs)
 
     # The gradient/forward time ratio on this very batch sets the random search's budget.
@@ -189,7 +191,7 @@ def tuning(a) -> dict:
     gains = {"paper": res.start, "tuned": res.gains, "random": cands[best]}
     heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
     return {"train": a.train, "heldout": a.heldout, "t_end": a.t_end, "steps": a.steps, "evaluations": evals,
-            "warmup_s": warm, "wall_s": wall, "per_step_s": wall / evals, "forward_s": forward_s,
+            "warmup_s": warm, "wall_s": wall, "cpu_s": cpu, "per_step_s": wall / evals, "forward_s": forward_s,
             "grad_forward_ratio": ratio, "random_candidates": n_cand, "random_s": random_s,
             "train_cost": {"start": float(res.descent.costs[0]), "tuned": res.descent.cost,
                            "random": costs[best]},
@@ -235,14 +237,15 @@ def _child(args: list[str]) -> dict:
 
 def _row(name: str, r: dict, ref: dict | None = None) -> str:
     inc = r["rss_peak_mb"] - r["rss_before_mb"]
-    s = (f"  {name:<28}{r['run_s']:>9.2f}{r['compile_s']:>11.1f}{r['rss_peak_mb']:>10.0f}{inc:>10.0f}")
+    s = (f"  {name:<28}{r['run_s']:>9.2f}{r.get('cpu_s', math.nan):>8.1f}{r['compile_s']:>11.1f}"
+         f"{r['rss_peak_mb']:>10.0f}{inc:>10.0f}")
     if ref is not None:
         s += (f"{r['run_s'] / ref['run_s']:>9.2f}x{r['rss_peak_mb'] / ref['rss_peak_mb']:>7.2f}x"
               f"{inc / max(ref['rss_peak_mb'] - ref['rss_before_mb'], 1e-9):>7.2f}x")
     return s
 
 
-HEADER = (f"  {'':<28}{'run s':>9}{'compile s':>11}{'peak MB':>10}{'+run MB':>10}"
+HEADER = (f"  {'':<28}{'run s':>9}{'cpu s':>8}{'compile s':>11}{'peak MB':>10}{'+run MB':>10}"
           f"{'time':>10}{'peak':>8}{'+run':>8}")
 
 
@@ -305,7 +308,8 @@ def main() -> None:
         r = _child(["--one", "tune", *common])
         results["tune"] = r
         save()
-        print(f"  {r['evaluations']} evaluations in {r['wall_s']:.0f} s ({r['per_step_s']:.2f} s/step; "
+        print(f"  {r['evaluations']} evaluations in {r['wall_s']:.0f} s, {r.get('cpu_s', math.nan):.0f} CPU-s "
+              f"({r['per_step_s']:.2f} s/step; "
               f"{r['per_step_s'] * 100:.0f} s per 100 steps = {r['per_step_s'] * 100 / 300:.2f}x the target), "
               f"+{r['warmup_s']:.0f} s compile and first evaluation; {r['skipped']} skipped")
         print(f"  a training forward run: {r['forward_s']:.2f} s; gradient/forward = {r['grad_forward_ratio']:.2f}; "
