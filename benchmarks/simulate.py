@@ -1,8 +1,10 @@
 """Engine throughput on Example 4.2 (two links, 20 s at dt = 1 ms, float64), beside a numba loop.
 
-    python benchmarks/simulate.py [--batches 1 256 1024 4096] [--t-end 20]
+    python benchmarks/simulate.py [--batches 1 256 1024 4096] [--montecarlo 1024] [--t-end 20]
 
-Each batch size runs in a fresh subprocess so compile time and peak memory are its own.
+Members differ in their gains (--batches: one perturbation, so one time signature) or are
+Monte-Carlo draws (--montecarlo: every member's perturbation its own, as in a robustness
+study). Each batch size runs in a fresh subprocess so compile time and peak memory are its own.
 Prints trajectory-steps per second, compile time, peak RSS, and the numba baseline's figures
 with the ratio.
 """
@@ -25,20 +27,25 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def engine(batch: int, t_end: float, dtype: str) -> dict:
+def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     from fjtune.cli import compose_jobs
     from fjtune.config import build
     from fjtune.sim.problem import broadcast
     from fjtune.sim.simulate import simulate
+    from fjtune.study.montecarlo import draw
 
     cfg = compose_jobs("simulate", ["+experiment=two_link", f"sim.t_end={t_end}"])[0][0]
     robot, controller, params, settings = build(cfg)
-    rng = jax.random.uniform(jax.random.PRNGKey(0), (batch,), minval=0.8, maxval=1.2)
-    batch_params = broadcast(params, batch)
-    batch_params = batch_params.replace(gains=batch_params.gains * rng[:, None])  # distinct members
+    if members == "gains":  # distinct gains, one perturbation: one time signature
+        rng = jax.random.uniform(jax.random.PRNGKey(0), (batch,), minval=0.8, maxval=1.2)
+        batch_params = broadcast(params, batch)
+        batch_params = batch_params.replace(gains=batch_params.gains * rng[:, None])
+    else:  # Monte-Carlo draws: every member's perturbation its own
+        batch_params = draw(params, cfg.montecarlo, cfg.seed, np.arange(batch))
     kw = dict(controller=controller, settings=settings, dtype=getattr(jnp, dtype))
     t0 = time.perf_counter()
     simulate(robot, batch_params, **kw)
@@ -47,7 +54,7 @@ def engine(batch: int, t_end: float, dtype: str) -> dict:
     res = simulate(robot, batch_params, **kw)
     run = time.perf_counter() - t0
     steps = batch * settings.n_steps
-    return {"batch": batch, "run_s": run, "compile_s": first - run, "steps_per_s": steps / run,
+    return {"batch": batch, "members": members, "run_s": run, "compile_s": first - run, "steps_per_s": steps / run,
             "peak_rss_mb": _peak_rss_mb(), "ok": int((res.metrics["status"] == 0).sum())}
 
 
@@ -93,11 +100,14 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 256, 1024, 4096])
     ap.add_argument("--t-end", type=float, default=20.0)
     ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--montecarlo", type=int, nargs="*", default=[1024],
+                    help="batch sizes of Monte-Carlo draws (distinct perturbations), beside --batches")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--members", default="gains", help=argparse.SUPPRESS)
     ap.add_argument("--baseline", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one is not None:
-        print(json.dumps(engine(a.one, a.t_end, a.dtype)))
+        print(json.dumps(engine(a.one, a.t_end, a.dtype, a.members)))
         return
     if a.baseline:
         print(json.dumps(baseline(a.t_end)))
@@ -111,12 +121,14 @@ def main() -> None:
     base = call("--baseline")
     print(f"numba baseline (1 trajectory): {base['steps_per_s']:.3g} steps/s, {base['run_s'] * 1e3:.1f} ms "
           f"per trajectory (+{base['reference_table_s']:.2f} s reference table, {base['compile_s']:.1f} s compile)")
-    print(f"{'batch':>6} {'traj-steps/s':>13} {'ms/trajectory':>14} {'run s':>8} {'compile s':>10} "
-          f"{'peak RSS MB':>12} {'vs numba':>9}")
-    for b in a.batches:
-        r = call("--one", str(b))
-        print(f"{b:>6} {r['steps_per_s']:>13.3g} {r['run_s'] / b * 1e3:>14.2f} {r['run_s']:>8.2f} "
-              f"{r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['steps_per_s'] / base['steps_per_s']:>8.2f}x")
+    print(f"{'members':>11} {'batch':>6} {'traj-steps/s':>13} {'ms/trajectory':>14} {'run s':>8} "
+          f"{'compile s':>10} {'peak RSS MB':>12} {'vs numba':>9}")
+    for members, batches in (("gains", a.batches), ("montecarlo", a.montecarlo)):
+        for b in batches:
+            r = call("--one", str(b), "--members", members)
+            print(f"{members:>11} {b:>6} {r['steps_per_s']:>13.3g} {r['run_s'] / b * 1e3:>14.2f} {r['run_s']:>8.2f} "
+                  f"{r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['steps_per_s'] / base['steps_per_s']:>8.2f}x",
+                  flush=True)
 
 
 if __name__ == "__main__":

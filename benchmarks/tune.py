@@ -7,10 +7,11 @@
 Parts; each runs in a fresh subprocess with an empty compilation cache, so that compile times
 and peak memory are its own:
 
-  grad      forward run vs the forward-sensitivity gradient w.r.t. the six gains, for --batch
+  grad      forward run vs the gradient w.r.t. the six gains by both tune.gradient modes (the
+            hand-written forward sensitivities, jax.jacfwd of the forward scan), for --batch
             Monte-Carlo members over --t-end s: run time and peak RSS during the run
             (targets: gradient <= 3x the time and <= 2x the memory of the forward run)
-  naive     the same two beside jax.jacfwd and jax.grad (reverse mode) through the forward scan
+  naive     the same three beside jax.grad (reverse mode) through the forward scan
             (``run_batch``), at --naive-batch members over --naive-t-end s (reverse mode keeps
             every step's residuals, so it does not fit the full size)
   tune      --steps tuning steps (no early stop) on --train members over --t-end s (target:
@@ -114,13 +115,10 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     theta = jnp.log(base.gains)
     free = tuple(range(6))
 
-    def measures(th):
+    def cost(th):
         m, _ = run_batch(loop, params.replace(gains=jnp.broadcast_to(jnp.exp(th), params.gains.shape)),
                          sigs, idx, False)
-        return m["rms_error"], m["rms_torque"]
-
-    def cost(th):
-        e, u = measures(th)
+        e, u = m["rms_error"], m["rms_torque"]
         return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
     if kind == "forward":
@@ -130,14 +128,18 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
         r = _timed(lambda: sensitivity._batch.lower(loop, free, theta, params, sigs, idx).compile(),
                    lambda c: c(theta, params, sigs, idx))
     elif kind == "jacfwd":
-        f = jax.jit(jax.jacfwd(measures))
-        r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
+        r = _timed(lambda: sensitivity._batch_jacfwd.lower(loop, free, theta, params, sigs, idx).compile(),
+                   lambda c: c(theta, params, sigs, idx))
     elif kind == "grad":
         f = jax.jit(jax.grad(cost))
         r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
     else:
         raise ValueError(kind)
     return {"kind": kind, "batch": batch, "t_end": t_end, **r}
+
+
+def _gradient(a) -> list[str]:
+    return [f"tune.gradient={a.gradient}"] if a.gradient else []
 
 
 def tuning(a) -> dict:
@@ -153,7 +155,7 @@ def tuning(a) -> dict:
     from fjtune.tune import objective, tune
     from fjtune.tune.run import heldout_runs
 
-    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end)
+    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     conf = dataclasses.replace(cfg.tune, steps=a.steps, patience=a.steps + 1)  # time every step
     t0 = time.perf_counter()
@@ -208,7 +210,7 @@ def tradeoff(a) -> dict:
     from fjtune.tune import tune
     from fjtune.tune.run import heldout_runs
 
-    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end)
+    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     rows = []
     for w in a.weights:
@@ -262,6 +264,7 @@ def main() -> None:
     ap.add_argument("--weights", type=float, nargs="*", default=[0.0, 2.0, 8.0])
     ap.add_argument("--tradeoff-steps", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--gradient", help="tune.gradient of the tune and tradeoff parts (default: the config's)")
     ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "tune.json")
     ap.add_argument("--one", nargs="*", help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -274,7 +277,7 @@ def main() -> None:
 
     common = ["--t-end", str(a.t_end), "--train", str(a.train), "--heldout", str(a.heldout), "--steps",
               str(a.steps), "--seed", str(a.seed), "--tradeoff-steps", str(a.tradeoff_steps),
-              "--weights", *map(str, a.weights)]
+              "--weights", *map(str, a.weights), *(["--gradient", a.gradient] if a.gradient else [])]
     results = {"machine": f"{platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores",
                "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": os.getloadavg()}
     print(f"# fjtune tuning benchmark: two_link, dt = 1 ms, float64; {results['machine']}, {results['date']}, "
@@ -291,14 +294,16 @@ def main() -> None:
         print(_row("forward run (run_batch)", fwd), flush=True)
         sen = _child(["--one", "sensitivity", str(a.batch), str(a.t_end)])
         print(_row("forward sensitivities", sen, fwd), flush=True)
-        results["grad"] = {"forward": fwd, "sensitivity": sen}
+        jac = _child(["--one", "jacfwd", str(a.batch), str(a.t_end)])
+        print(_row("jax.jacfwd of the scan", jac, fwd), flush=True)
+        results["grad"] = {"forward": fwd, "sensitivity": sen, "jacfwd": jac}
         save()
     if "naive" in a.parts:
         nb, nt = str(a.naive_batch), str(a.naive_t_end)
         print(f"\nnaive autodiff through the forward scan, {nb} members, {nt} s\n{HEADER}", flush=True)
         rows = {}
         for k, label in (("forward", "forward run (run_batch)"), ("sensitivity", "forward sensitivities"),
-                         ("jacfwd", "jax.jacfwd(run_batch)"), ("grad", "jax.grad(run_batch), reverse")):
+                         ("jacfwd", "jax.jacfwd of the scan"), ("grad", "jax.grad(run_batch), reverse")):
             rows[k] = _child(["--one", k, nb, nt])
             print(_row(label, rows[k], None if k == "forward" else rows["forward"]), flush=True)
         results["naive"] = rows

@@ -2,9 +2,28 @@
 with time delays, as a batched JAX simulation for sweeps, Theorem 3.1 checks and tuning."""
 
 import os
+import sys
 from pathlib import Path
 
-import jax
+
+def _one_cpu_device_per_core() -> None:
+    """XLA:CPU runs one device's program on about one core for arrays this small; one host
+    device per core lets every batch be split over the cores (fjtune.sim.shard), with the same
+    numbers. FJTUNE_CPU_DEVICES sets the count (1: off); a device count in XLA_FLAGS wins; the
+    flag is only read when JAX starts, so nothing changes if jax was imported first."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "jax" in sys.modules or "xla_force_host_platform_device_count" in flags:
+        return
+    n = os.environ.get("FJTUNE_CPU_DEVICES", "").strip() or str(len(os.sched_getaffinity(0)))
+    if not (n.isdigit() and int(n) >= 1):
+        sys.stderr.write(f"fjtune: error: FJTUNE_CPU_DEVICES={n}: must be an integer >= 1\n")
+        raise SystemExit(2)
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={int(n)}".strip()
+
+
+_one_cpu_device_per_core()
+
+import jax  # noqa: E402
 
 # The observer gains are high (k02^2 = 6400 multiplies q2): float64 is the default.
 jax.config.update("jax_enable_x64", True)

@@ -252,14 +252,15 @@ def test_unwritable_store_is_refused_before_anything_runs(tmp_path):
 # ---- scale-out ---------------------------------------------------------------------------------
 
 
-def test_two_simulated_devices_give_the_same_numbers_in_other_chunks(swept, tmp_path):
+def test_another_device_count_gives_the_same_numbers_in_other_chunks(swept, tmp_path):
     cfg, out, _ = swept
+    devices = 1 if jax.device_count() > 1 else 2  # simulated CPU devices, other than this process's
     r = cli("sweep", *TINY, "sim.chunk_size=4", f"hydra.run.dir={tmp_path / 'run'}",
             f"sweep.store={tmp_path / 'store'}", "sweep.figures=false",
-            env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+            env={"XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"})
     assert r.returncode == 0, r.stderr[-3000:]
     rec = json.loads((tmp_path / "run" / "sweep.json").read_text())
-    assert rec["devices"] == 2 and rec["chunks"]["size"] == 4 and rec["chunks"]["count"] == 4
+    assert rec["devices"] == devices and rec["chunks"]["size"] == 4 and rec["chunks"]["count"] == 4
     sharded, single = read_csv(tmp_path / "run" / "samples.csv"), read_csv(out / "samples.csv")
     for m in (*MEASURES, "k1", "tau1"):
         np.testing.assert_array_equal(column(sharded, m), column(single, m), err_msg=m)

@@ -39,22 +39,37 @@ def setup(overrides=()):
 # ---- gradients ---------------------------------------------------------------------------
 
 
-def test_sensitivities_match_central_differences():
+@pytest.fixture(scope="module")
+def measure_fd():
+    """(a measure function per gradient mode, the base log-gains, the hand-written
+    sensitivities' measures there, central differences of them), shared by both modes' tests."""
     c, robot, kind, base, settings, train = setup()
     loop = ClosedLoop(robot.plant, CONTROLLERS[kind], settings)
-    measure = sensitivity_fn(loop, train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)),
-                             tuple(range(6)), TRAIN)
+    train = train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape))
+    make = lambda gradient: sensitivity_fn(loop, train, tuple(range(6)), TRAIN, gradient=gradient)
+    measure = make("sensitivity")
     theta = np.log(np.asarray(base.gains))
-    s = measure(theta)
-    assert np.all(np.asarray(s.ok))
     h = 1e-5  # in log-gain: truncation ~h^2, rounding ~1e-16 / h, both far below the tolerance
+    fd = {name: np.zeros((TRAIN, 6)) for name in ("rms_error", "rms_torque")}
     for j in range(6):
         up, dn = measure(theta + h * np.eye(6)[j]), measure(theta - h * np.eye(6)[j])
-        for name in ("rms_error", "rms_torque"):
-            fd = (np.asarray(getattr(up, name)) - np.asarray(getattr(dn, name))) / (2 * h)
-            ad = np.asarray(getattr(s, f"d_{name}"))[:, j]
-            scale = np.max(np.abs(fd))
-            assert np.max(np.abs(ad - fd)) <= 1e-4 * scale, (name, GAIN_NAMES[j], ad, fd)
+        for name in fd:
+            fd[name][:, j] = (np.asarray(getattr(up, name)) - np.asarray(getattr(dn, name))) / (2 * h)
+    return make, theta, measure(theta), fd
+
+
+@pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
+def test_gradients_match_central_differences(gradient, measure_fd):
+    make, theta, s0, fd = measure_fd
+    s = make(gradient)(theta)
+    assert np.all(np.asarray(s.ok))
+    for name, d in fd.items():
+        # jacfwd's primal is the plain forward run: the sensitivities' primal must be the same.
+        np.testing.assert_allclose(getattr(s, name), getattr(s0, name), rtol=1e-12)
+        ad = np.asarray(getattr(s, f"d_{name}"))
+        for j in range(6):
+            scale = np.max(np.abs(d[:, j]))
+            assert np.max(np.abs(ad[:, j] - d[:, j])) <= 1e-4 * scale, (name, GAIN_NAMES[j], ad[:, j], d[:, j])
 
 
 # ---- the loop on a toy problem (no simulation) -------------------------------------------
@@ -164,6 +179,7 @@ BAD = {
                       "tune.upper=[4,20,40,60,80,120]"],
     "objective": ["tune.error=max"],
     "optimizer": ["tune.optimizer=newton"],
+    "gradient": ["tune.gradient=reverse"],
     "no training": ["tune.train_seeds=0"],
     "overlap": ["tune.train_seeds=8", "tune.heldout_start=4"],
     "freeze": ["tune.freeze=[k9]"],

@@ -58,6 +58,20 @@ class TimeSample:
     ref: RefSample
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Signatures:
+    """A batch's distinct time signatures, as rows of its parameters.
+
+    theta(t) depends on theta0 and the perturbations, the reference sample (F0, F0', F0'' from
+    the nominal model) on theta0 and the reference only: a Monte-Carlo batch over perturbations
+    has one reference row however many theta rows, and the reference is the expensive part.
+    """
+
+    theta: SimParams
+    ref: SimParams
+
+
 @dataclasses.dataclass(frozen=True)
 class ClosedLoop:
     plant: Plant
@@ -74,16 +88,29 @@ class ClosedLoop:
         ref = reference_sample(self.plant, p.ref, p.plant.theta0, t)
         return TimeSample(theta=self.plant.theta(t, p.plant), ref=ref)
 
-    def time_samples(self, p: SimParams, k0, length: int) -> tuple[TimeSample, TimeSample]:
-        """Samples at t_k + dt/2 and t_k + dt for the steps k0 .. k0+length-1.
+    def time_table(self, sigs: Signatures, k0, length: int) -> tuple[jax.Array, RefSample]:
+        """theta(t) for every row of ``sigs.theta`` and the reference sample for every row of
+        ``sigs.ref``, at t_k + dt/2 and t_k + dt for the steps k0 .. k0+length-1.
 
-        Computed for a whole chunk of steps at once: large vectorised kernels instead of
-        trigonometry inside every step.
+        Computed for a whole chunk of steps at once, leading axes (row, 2, length): large
+        vectorised kernels instead of trigonometry inside every step.
         """
         h = self.settings.dt
-        ks = (k0 + jnp.arange(length)).astype(p.x0.dtype)
-        at = jax.vmap(lambda t: self.time_sample(p, t))
-        return at((ks + 0.5) * h), at((ks + 1.0) * h)
+        ks = (k0 + jnp.arange(length)).astype(sigs.ref.x0.dtype)
+        times = jnp.stack([(ks + 0.5) * h, (ks + 1.0) * h])
+        over_times = lambda f: jax.vmap(jax.vmap(f))(times)
+        theta = jax.vmap(lambda q: over_times(lambda t: self.plant.theta(t, q.plant)))(sigs.theta)
+        ref = jax.vmap(lambda q: over_times(
+            lambda t: reference_sample(self.plant, q.ref, q.plant.theta0, t)))(sigs.ref)
+        return theta, ref
+
+    @staticmethod
+    def member_samples(table: tuple[jax.Array, RefSample], idx) -> tuple[TimeSample, TimeSample]:
+        """One member's (half, end) time samples, (length, ...) each, from :meth:`time_table`;
+        ``idx`` is the member's (theta row, reference row) in the signatures."""
+        theta, ref = table[0][idx[0]], jax.tree.map(lambda a: a[idx[1]], table[1])
+        at = lambda j: TimeSample(theta=theta[j], ref=jax.tree.map(lambda a: a[j], ref))
+        return at(0), at(1)
 
     def delayed(self, buf, p: SimParams, k) -> tuple[tuple, tuple]:
         """((x(t+dt/2-tau1), x(t+dt/2-tau2)), (x(t+dt-tau1), x(t+dt-tau2))) at t = k dt."""
@@ -235,12 +262,12 @@ def _record(loop: ClosedLoop, carry: Carry, ts: TimeSample) -> dict:
     }
 
 
-def run_one(loop: ClosedLoop, p: SimParams, sigs: SimParams, idx, save: bool):
+def run_one(loop: ClosedLoop, p: SimParams, sigs: Signatures, idx, save: bool):
     """One member: (metrics dict, trajectory dict or None).
 
     ``sigs`` holds the batch's distinct time signatures (what theta(t) and the reference depend
-    on) and ``idx`` this member's row: time samples are computed once per signature and chunk
-    of steps, not once per member and step.
+    on) and ``idx`` this member's rows in them: time samples are computed once per signature
+    and chunk of steps, not once per member and step.
     """
     s = loop.settings
     stride = s.save_stride if save else 1
@@ -249,8 +276,7 @@ def run_one(loop: ClosedLoop, p: SimParams, sigs: SimParams, idx, save: bool):
 
     def advance(cr: Carry, length: int):
         """``length`` steps from cr; records every ``stride`` steps when saving."""
-        table = jax.vmap(lambda q: loop.time_samples(q, cr.k, length), out_axes=1)(sigs)
-        half, end = jax.tree.map(lambda a: a[:, idx], table)
+        half, end = loop.member_samples(loop.time_table(sigs, cr.k, length), idx)
         blocks, tail = divmod(length, stride)
 
         def steps(c0, samples):
@@ -283,14 +309,9 @@ def run_one(loop: ClosedLoop, p: SimParams, sigs: SimParams, idx, save: bool):
     return out, traj
 
 
-def time_signatures(params: SimParams) -> tuple[SimParams, np.ndarray]:
-    """(one member per distinct time signature, each member's row): a host-side dedupe.
-
-    The number of rows is padded to a power of two so that batches share compiled programs.
-    """
-    parts = [params.plant.theta0, params.plant.pert_amp * params.plant.scales[:, :1],
-             params.plant.pert_freq, params.plant.pert_phase, params.ref.omega[:, None],
-             params.ref.amplitude, params.ref.phase, params.ref.offset]
+def _distinct(params: SimParams, parts: list) -> tuple[SimParams, np.ndarray]:
+    """(one member per distinct row of ``parts``, padded to a power of two so that batches
+    share compiled programs; each member's row)."""
     rows = np.concatenate([np.asarray(a).reshape(a.shape[0], -1) for a in parts], axis=1)
     _, first, idx = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     size = 1 << (len(first) - 1).bit_length()
@@ -298,7 +319,16 @@ def time_signatures(params: SimParams) -> tuple[SimParams, np.ndarray]:
     return jax.tree.map(lambda a: a[first], params), idx.reshape(-1).astype(np.int32)
 
 
+def time_signatures(params: SimParams) -> tuple[Signatures, np.ndarray]:
+    """(the batch's :class:`Signatures`, each member's (theta row, reference row)): a host-side
+    dedupe, so that time samples are computed once per signature and chunk of steps."""
+    pl, ref = params.plant, params.ref
+    theta, i_theta = _distinct(params, [pl.theta0, pl.pert_amp * pl.scales[:, :1], pl.pert_freq, pl.pert_phase])
+    refs, i_ref = _distinct(params, [pl.theta0, ref.omega[:, None], ref.amplitude, ref.phase, ref.offset])
+    return Signatures(theta=theta, ref=refs), np.stack([i_theta, i_ref], axis=1)
+
+
 @partial(jax.jit, static_argnums=(0, 4))
-def run_batch(loop: ClosedLoop, params: SimParams, sigs: SimParams, idx, save: bool):
+def run_batch(loop: ClosedLoop, params: SimParams, sigs: Signatures, idx, save: bool):
     """vmap of :func:`run_one` over the leading axis of ``params`` and ``idx``."""
     return jax.vmap(lambda p, i: run_one(loop, p, sigs, i, save))(params, idx)

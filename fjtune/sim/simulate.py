@@ -18,7 +18,7 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from . import shard
 from .integrate import ClosedLoop, run_batch, time_signatures
-from .problem import SimParams, SimSettings, batch_size
+from .problem import SimParams, SimSettings, batch_size, padded_chunks
 
 _BYTES = 8
 
@@ -66,17 +66,13 @@ def simulate(
     B = batch_size(params)
     size = chunk_size or chunk_size_for(robot, settings, trajectories, memory_budget_mb)
     size = shard.round_to_devices(min(size, B))  # an even split of every chunk over the devices
-    starts = range(0, B, size)
+    chunks = padded_chunks(params, size)
     if progress:
         from tqdm.auto import tqdm
 
-        starts = tqdm(starts, total=len(starts), unit="chunk", desc=f"simulate {B}")
+        chunks = tqdm(chunks, unit="chunk", desc=f"simulate {B}")
     pieces = []
-    for i in starts:
-        chunk = jax.tree.map(lambda a: a[i : i + size], params)
-        m = batch_size(chunk)
-        if m < size:  # pad with copies of the last member: one program for every chunk
-            chunk = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), chunk)
+    for m, chunk in chunks:
         sigs, idx = time_signatures(chunk)
         out = shard.fetch(run_batch(loop, *shard.place(chunk, sigs, idx), trajectories))
         pieces.append(jax.tree.map(lambda a: a[:m], out))

@@ -62,7 +62,7 @@ def tune(
     # The tangents multiply the forward run's carry by 1 + m.
     chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
     train = train.replace(gains=jnp.broadcast_to(jnp.asarray(space.start), train.gains.shape))
-    measure = sensitivity_fn(loop, train, space.free, chunk)
+    measure = sensitivity_fn(loop, train, space.free, chunk, gradient=config.gradient)
 
     cache = [measure(space.theta0)]  # the start's evaluation: sets the scales, is the first step
     if config.normalize:

@@ -34,4 +34,5 @@ class TuneConfig:
     max_bad_steps: int = 5  # non-finite steps in a row that are skipped before one is taken
     patience: int = 15  # stop after this many steps without a relative improvement of min_delta
     min_delta: float = 1e-3
+    gradient: str = "sensitivity"  # "sensitivity": hand-written forward sensitivities; "jacfwd": jax.jacfwd
     chunk_size: int | None = None  # training members per compiled call; None: from sim.memory_budget_mb

@@ -109,10 +109,8 @@ def descend(
         cost = float(cost)
         costs.append(cost)
         thetas.append(np.asarray(theta))
-        if cost < best - min_delta * abs(best):
-            since = 0
-        else:
-            since += 1
+        improved = cost < best - min_delta * abs(best) if math.isfinite(best) else cost < best
+        since = 0 if improved else since + 1
         if cost < best:
             best, best_step = cost, k
         if progress:

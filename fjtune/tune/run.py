@@ -30,6 +30,7 @@ from ..study.montecarlo import draw
 from . import gains_text, tune
 from .loop import check_budget, optimizer
 from .objective import objective_from
+from .sensitivity import batch_function
 from .space import space_from
 
 HELDOUT_KEYS = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate")
@@ -64,6 +65,7 @@ def validate(c: Config) -> None:
     space_from(t, np.asarray([getattr(c.gains, g) for g in GAIN_NAMES], float))
     objective_from(t, 1.0)
     optimizer(t.optimizer, t.lr, t.clip_norm, t.max_bad_steps)
+    batch_function(t.gradient)
 
 
 def run(cfg: Config, outdir: Path) -> dict:

@@ -22,12 +22,14 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float
 
-from ..sim import metrics
-from ..sim.integrate import ClosedLoop, time_signatures
-from ..sim.problem import SimParams, batch_size
+from ..errors import FjtuneError
+from ..sim import metrics, shard
+from ..sim.integrate import ClosedLoop, Signatures, run_one, time_signatures
+from ..sim.problem import SimParams, batch_size, padded_chunks
 
 _TIME_CHUNK = 128  # at most this many steps' time samples are computed together
 
@@ -66,7 +68,7 @@ def _smooth_measures(acc: metrics.Accumulator) -> tuple[Array, Array]:
 
 
 def member(loop: ClosedLoop, free: tuple[int, ...], theta: Float[Array, " m"], p: SimParams,
-           sigs: SimParams, idx) -> tuple:
+           sigs: Signatures, idx) -> tuple:
     """One member: ((rms_error, rms_torque, ok), (d rms_error, d rms_torque) each (m,))."""
     s = loop.settings
     free_idx = jnp.asarray(free, int)
@@ -94,8 +96,7 @@ def member(loop: ClosedLoop, free: tuple[int, ...], theta: Float[Array, " m"], p
 
     def advance(state, length: int):
         k = _join(like, *state[:2]).k
-        table = jax.vmap(lambda q: loop.time_samples(q, k, length), out_axes=1)(sigs)
-        return lax.scan(step, state, jax.tree.map(lambda a: a[:, idx], table))[0]
+        return lax.scan(step, state, loop.member_samples(loop.time_table(sigs, k, length), idx))[0]
 
     state = (reals, others, treals)
     length = _chunk_length(s.n_steps)
@@ -125,37 +126,59 @@ def _chunk_length(n_steps: int) -> int:
 
 
 @partial(jax.jit, static_argnums=(0, 1))
-def _batch(loop: ClosedLoop, free: tuple[int, ...], theta, params: SimParams, sigs: SimParams, idx):
+def _batch(loop: ClosedLoop, free: tuple[int, ...], theta, params: SimParams, sigs: Signatures, idx):
     (e, u, ok), (de, du) = jax.vmap(lambda p, i: member(loop, free, theta, p, sigs, i),
                                     in_axes=(0, 0))(params, idx)
     return Sensitivity(rms_error=e, rms_torque=u, ok=ok, d_rms_error=de, d_rms_torque=du)
 
 
-def sensitivity_fn(loop: ClosedLoop, params: SimParams, free: tuple[int, ...],
-                   chunk_size: int) -> Callable[[Float[Array, " m"]], Sensitivity]:
+@partial(jax.jit, static_argnums=(0, 1))
+def _batch_jacfwd(loop: ClosedLoop, free: tuple[int, ...], theta, params: SimParams, sigs: Signatures, idx):
+    """:func:`_batch` by ``jax.jacfwd`` through the forward scan of :func:`run_one`: the same
+    numbers (the tangents are carried through the same scan), with JAX batching the tangents."""
+    free_idx = jnp.asarray(free, int)
+
+    def measures(th):
+        p = params.replace(gains=params.gains.at[:, free_idx].set(jnp.exp(th)))
+        m, _ = jax.vmap(lambda q, i: run_one(loop, q, sigs, i, False))(p, idx)
+        e, u = m["rms_error"], m["rms_torque"]
+        return (e, u), (e, u, m["status"] == metrics.OK)
+
+    (de, du), (e, u, ok) = jax.jacfwd(measures, has_aux=True)(theta)
+    return Sensitivity(rms_error=e, rms_torque=u, ok=ok, d_rms_error=de, d_rms_torque=du)
+
+
+GRADIENTS = {"sensitivity": _batch, "jacfwd": _batch_jacfwd}
+
+
+def batch_function(gradient: str):
+    """The jitted (measures, Jacobians) function of a chunk for ``gradient``; FjtuneError if unknown."""
+    if gradient not in GRADIENTS:
+        raise FjtuneError("tune.gradient", gradient, f"must be one of {', '.join(GRADIENTS)}")
+    return GRADIENTS[gradient]
+
+
+def sensitivity_fn(loop: ClosedLoop, params: SimParams, free: tuple[int, ...], chunk_size: int, *,
+                   gradient: str = "sensitivity") -> Callable[[Float[Array, " m"]], Sensitivity]:
     """theta -> :class:`Sensitivity` of every member of ``params`` at gains ``theta``.
 
-    ``params.gains`` supply the frozen gains. The batch is cut into chunks of ``chunk_size``
-    once (the last padded, so one program serves all) with their time signatures, since only
-    theta changes from one call to the next.
+    ``gradient`` picks the propagation (:data:`GRADIENTS`): the hand-written forward
+    sensitivities of :func:`member` or ``jax.jacfwd`` of the forward run. ``params.gains``
+    supply the frozen gains. The batch is cut into chunks of ``chunk_size`` (split over the
+    devices as in :func:`fjtune.simulate`) once, with their time signatures, since only theta
+    changes from one call to the next.
     """
+    batch = batch_function(gradient)
     # Strong float64 leaves (as simulate makes them): weak-typed scalars from the config would
     # otherwise give the same batch a second compiled program.
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)
-    B = batch_size(params)
-    size = min(chunk_size, B)
-    chunks = []
-    for i in range(0, B, size):
-        c = jax.tree.map(lambda a: a[i : i + size], params)
-        m = batch_size(c)
-        if m < size:
-            c = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), c)
-        chunks.append((m, c, *time_signatures(c)))
+    size = shard.round_to_devices(min(chunk_size, batch_size(params)))
+    chunks = [(m, *shard.place(c, *time_signatures(c))) for m, c in padded_chunks(params, size)]
 
     def evaluate(theta) -> Sensitivity:
         theta = jnp.asarray(theta, jnp.float64)
-        parts = [jax.tree.map(lambda a: a[:m], _batch(loop, free, theta, c, sigs, idx))
+        parts = [jax.tree.map(lambda a: a[:m], shard.fetch(batch(loop, free, theta, c, sigs, idx)))
                  for m, c, sigs, idx in chunks]
-        return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+        return jax.tree.map(lambda *a: np.concatenate(a), *parts)
 
     return evaluate
