@@ -11,7 +11,8 @@ peak torque are maxima and are not differentiated.
 
 Memory is (1 + m) times the forward run's carry and does not grow with the horizon (reverse
 mode would have to keep, or recompute, every step's residuals, ring buffer reads included).
-Integer leaves of the carry (step index, status) have no tangent and ride along as aux data.
+Integer leaves of the carry (step index, status) and the leaves whose derivative is zero (the
+held switching signs and the like, :data:`_NO_TANGENT`) have no tangent and ride along as aux data.
 """
 
 from __future__ import annotations
@@ -46,21 +47,27 @@ class Sensitivity:
     d_rms_torque: Float[Array, "B m"]
 
 
-def _real(a) -> bool:
-    return jnp.issubdtype(a.dtype, jnp.inexact)
+# Carry fields whose derivative w.r.t. the gains is zero (the held switching signs, the square
+# wave's next switch, sample counts) or not wanted (the maxima): no tangent is carried for them,
+# which spares the tangents of every friction term.
+_NO_TANGENT = frozenset({"modes", "next_switch", "count", "count_u", "max_e", "max_u"})
+
+
+def _has_tangent(path, a) -> bool:
+    return jnp.issubdtype(a.dtype, jnp.inexact) and not _NO_TANGENT & {getattr(k, "name", None) for k in path}
 
 
 def _split(tree) -> tuple[list, list]:
-    """(real leaves, other leaves): what has a tangent and what rides along."""
-    leaves = jax.tree.leaves(tree)
-    return [a for a in leaves if _real(a)], [a for a in leaves if not _real(a)]
+    """(leaves with a tangent, other leaves): what is differentiated and what rides along."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [a for k, a in leaves if _has_tangent(k, a)], [a for k, a in leaves if not _has_tangent(k, a)]
 
 
 def _join(like, reals: list, others: list):
     """The tree of ``like`` rebuilt from :func:`_split`'s two lists."""
-    leaves, treedef = jax.tree.flatten(like)
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
     r, o = iter(reals), iter(others)
-    return jax.tree.unflatten(treedef, [next(r) if _real(a) else next(o) for a in leaves])
+    return jax.tree.unflatten(treedef, [next(r) if _has_tangent(k, a) else next(o) for k, a in leaves])
 
 
 def _smooth_measures(acc: metrics.Accumulator) -> tuple[Array, Array]:
@@ -107,7 +114,8 @@ def member(loop: ClosedLoop, free: tuple[int, ...], theta: Float[Array, " m"], p
         state = advance(state, rest)
     reals, others, treals = state
     carry = _join(like, reals, others)
-    tacc = jax.vmap(lambda t: _join(like, t, others).acc)(treals)
+    zeros = [jnp.zeros_like(a) for a in others]  # the tangents of what has none
+    tacc = jax.vmap(lambda t: _join(like, t, zeros).acc)(treals)
     (e, u), (de, du) = jax.vmap(lambda ta: jax.jvp(_smooth_measures, (carry.acc,), (ta,)),
                                 out_axes=(None, 0))(tacc)
     return (e, u, carry.status == metrics.OK), (de, du)
