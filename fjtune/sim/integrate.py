@@ -333,11 +333,11 @@ def run_one(loop: ClosedLoop, p: SimParams, sigs: Signatures, idx, save: bool):
 
 
 def _distinct(params: SimParams, parts: list) -> tuple[SimParams, np.ndarray]:
-    """(one member per distinct row of ``parts``, padded to a power of two so that batches
-    share compiled programs; each member's row)."""
+    """(one member per distinct row of ``parts``, padded to a power of two or to the batch
+    size, whichever is smaller, so that batches share compiled programs; each member's row)."""
     rows = np.concatenate([np.asarray(a).reshape(a.shape[0], -1) for a in parts], axis=1)
     _, first, idx = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-    size = 1 << (len(first) - 1).bit_length()
+    size = min(1 << (len(first) - 1).bit_length(), len(rows))
     first = np.concatenate([first, np.full(size - len(first), first[0])])
     return jax.tree.map(lambda a: a[first], params), idx.reshape(-1).astype(np.int32)
 
