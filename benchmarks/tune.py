@@ -107,17 +107,17 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     import jax.numpy as jnp
 
     from fjtune.sim.integrate import run_batch, time_signatures
+    from fjtune.sim.problem import with_gains
     from fjtune.tune import objective, sensitivity
 
     _, robot, _, base, settings, loop, params = _problem(batch, t_end)
-    params = params.replace(gains=jnp.broadcast_to(base.gains, params.gains.shape))
+    params = with_gains(params, base.gains)
     sigs, idx = time_signatures(params)
     theta = jnp.log(base.gains)
     free = tuple(range(6))
 
     def cost(th):
-        m, _ = run_batch(loop, params.replace(gains=jnp.broadcast_to(jnp.exp(th), params.gains.shape)),
-                         sigs, idx, False)
+        m, _ = run_batch(loop, with_gains(params, jnp.exp(th)), sigs, idx, False)
         e, u = m["rms_error"], m["rms_torque"]
         return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
@@ -150,6 +150,7 @@ def tuning(a) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import simulate
     from fjtune.study.montecarlo import draw
     from fjtune.tune import objective, tune
@@ -168,7 +169,7 @@ def tuning(a) -> dict:
 
     # The gradient/forward time ratio on this very batch sets the random search's budget.
     fwd = lambda p: simulate(robot, p, controller=kind, settings=settings).metrics
-    start = train.replace(gains=jnp.broadcast_to(jnp.asarray(res.start), train.gains.shape))
+    start = with_gains(train, res.start)
     fwd(start)
     t0 = time.perf_counter()
     fwd(start)
@@ -186,9 +187,9 @@ def tuning(a) -> dict:
     t0 = time.perf_counter()
     m = fwd(batch)
     random_s = time.perf_counter() - t0
-    costs = [float(objective.cost(res.objective, m["rms_error"][i * B:(i + 1) * B],
-                                  m["rms_torque"][i * B:(i + 1) * B], m["status"][i * B:(i + 1) * B] == 0))
-             for i in range(n_cand)]
+    per_candidate = lambda a: jnp.asarray(a).reshape(n_cand, B)
+    costs = jax.vmap(lambda e, u, ok: objective.cost(res.objective, e, u, ok))(
+        per_candidate(m["rms_error"]), per_candidate(m["rms_torque"]), per_candidate(m["status"] == 0))
     best = int(np.argmin(costs))
     gains = {"paper": res.start, "tuned": res.gains, "random": cands[best]}
     heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
@@ -196,7 +197,7 @@ def tuning(a) -> dict:
             "warmup_s": warm, "wall_s": wall, "cpu_s": cpu, "per_step_s": wall / evals, "forward_s": forward_s,
             "grad_forward_ratio": ratio, "random_candidates": n_cand, "random_s": random_s,
             "train_cost": {"start": float(res.descent.costs[0]), "tuned": res.descent.cost,
-                           "random": costs[best]},
+                           "random": float(costs[best])},
             "skipped": res.descent.skipped, "gains": {k: list(map(float, v)) for k, v in gains.items()},
             "results": heldout}
 

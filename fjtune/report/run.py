@@ -131,11 +131,6 @@ def theory_by_mode(cfg: Config, gains: np.ndarray) -> dict[str, dict]:
                                  gains, bounds) for mode in DELTA_MODES}
 
 
-def point_gains(grid, results: dict) -> np.ndarray:
-    """Each grid point's gains (the draws perturb the plant, never the gains)."""
-    return results["gains"][:: grid.per_point]
-
-
 def summary_rows(grid, results: dict, theory: dict[str, dict]) -> list[dict]:
     rows = point_rows(grid, results)
     return [r | {f"{c}_{mode}": th[c][p].item() for mode, th in theory.items() for c in THEORY_COLUMNS}
@@ -149,7 +144,7 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     """Figures and tables of one example; returns the numbers the README states."""
     cfg0 = studies["scale"][0]
     names = list(studies)
-    gains = [point_gains(g, r) for _, g, r in studies.values()]
+    gains = [g.per_point_value(r["gains"]) for _, g, r in studies.values()]
     paper = np.array([[float(getattr(cfg0.gains, g)) for g in GAIN_NAMES]])
     # one certify call per mode for every point of every study, plus the paper's gains
     flat = theory_by_mode(cfg0, np.concatenate([*gains, paper]))
@@ -164,8 +159,7 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     for name in ("scale", *GAIN_NAMES):
         cfg, grid, results = studies[name]
         key = grid.keys[0]
-        band = bands(grid.points[grid.point_of(np.arange(len(results["status"])))][:, 0],
-                     results["ultimate_bound"], results["status"])
+        band = bands(grid.sample_points[:, 0], results["ultimate_bound"], results["status"])
         fig = theory_figures.bound_and_theory(band, theory[name], key,
                                               title(f"ultimate bound vs {key} ({grid.per_point} plants per point)"))
         save_figure(fig, figdir / f"{example}_bound_vs_{name}.png", dpi=DPI)

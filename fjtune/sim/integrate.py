@@ -273,7 +273,7 @@ def _hermite_root_jvp(iters, primals, tangents):
     return s, jnp.where((s > 0) & (s < 1) & (der != 0), ds, 0.0)
 
 
-_TIME_CHUNK = 128  # steps whose time samples are computed together
+TIME_CHUNK = 128  # steps whose time samples are computed together
 
 
 def _record(loop: ClosedLoop, carry: Carry, ts: TimeSample) -> dict:
@@ -294,7 +294,7 @@ def run_one(loop: ClosedLoop, p: SimParams, sigs: Signatures, idx, save: bool):
     """
     s = loop.settings
     stride = s.save_stride if save else 1
-    chunk = stride * max(1, _TIME_CHUNK // stride)
+    chunk = stride * max(1, TIME_CHUNK // stride)
     n_chunks, rest = divmod(s.n_steps, chunk)
 
     def advance(cr: Carry, length: int):

@@ -49,15 +49,21 @@ def update(acc: Accumulator, e, u, in_window) -> Accumulator:
     )
 
 
+def rms(acc: Accumulator) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """(RMS error over the settle window, RMS torque over the run): the smooth measures."""
+    return jnp.sqrt(acc.sum_e2 / jnp.maximum(acc.count, 1)), jnp.sqrt(acc.sum_u2 / jnp.maximum(acc.count_u, 1))
+
+
 def finish(acc: Accumulator, status) -> dict:
     """The run's measures; a member that failed reports inf, never a number to average."""
     bad = status != OK
     inf = jnp.inf
+    rms_error, rms_torque = rms(acc)
     return {
-        "rms_error": jnp.where(bad, inf, jnp.sqrt(acc.sum_e2 / jnp.maximum(acc.count, 1))),
+        "rms_error": jnp.where(bad, inf, rms_error),
         "ultimate_bound": jnp.where(bad, inf, acc.max_e),
         "peak_torque": jnp.where(bad, inf, acc.max_u),
-        "rms_torque": jnp.where(bad, inf, jnp.sqrt(acc.sum_u2 / jnp.maximum(acc.count_u, 1))),
+        "rms_torque": jnp.where(bad, inf, rms_torque),
         "status": status,
     }
 

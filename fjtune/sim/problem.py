@@ -89,6 +89,11 @@ def broadcast(params: SimParams, batch: int) -> SimParams:
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
 
 
+def with_gains(params: SimParams, gains: Float[Array, "6"]) -> SimParams:
+    """Every member of the batch ``params`` given the same ``gains`` (traceable)."""
+    return params.replace(gains=jnp.broadcast_to(jnp.asarray(gains, params.gains.dtype), params.gains.shape))
+
+
 def batch_size(params: SimParams) -> int:
     return int(np.shape(params.gains)[0])
 

@@ -46,6 +46,16 @@ class Grid:
     def point_of(self, ids: Int[np.ndarray, " B"]) -> Int[np.ndarray, " B"]:
         return np.asarray(ids) // self.per_point
 
+    @property
+    def sample_points(self) -> Float[np.ndarray, "N A"]:
+        """Every sample's axis values (its grid point's row of :attr:`points`)."""
+        return self.points[self.point_of(np.arange(self.n_samples))]
+
+    def per_point_value(self, a: np.ndarray) -> np.ndarray:
+        """One row per grid point of a per-sample array that is the same for all of a point's
+        draws (the gains: the draws perturb the plant, never the gains)."""
+        return np.asarray(a)[:: self.per_point]
+
     def seed_of(self, ids: Int[np.ndarray, " B"]) -> Int[np.ndarray, " B"]:
         """Each sample's Monte-Carlo draw (-1 when Monte-Carlo is off)."""
         ids = np.asarray(ids)

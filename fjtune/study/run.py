@@ -174,7 +174,7 @@ def run(cfg: Config, outdir: Path) -> dict:
         results, computed, reused = compute(cfg, job, timings, primary)
         if primary:
             with measured(timings, "write_s"):
-                per_point = with_theory(cfg, results["gains"][:: grid.per_point], point_rows(grid, results))
+                per_point = with_theory(cfg, grid.per_point_value(results["gains"]), point_rows(grid, results))
                 write_text(outdir / "samples.csv", csv_text(sample_rows(grid, results)))
                 write_text(outdir / "summary.csv", csv_text(per_point))
             if cfg.sweep.figures:
@@ -204,7 +204,7 @@ def run(cfg: Config, outdir: Path) -> dict:
 
 def save_figures(grid: Grid, results: dict, per_point: list[dict], outdir: Path, title: str) -> None:
     ub, status = results["ultimate_bound"], results["status"]
-    at = grid.points[grid.point_of(np.arange(len(status)))]
+    at = grid.sample_points
     for a, key in enumerate(grid.keys):
         x = grid.values[a]
         band = bands(at[:, a], ub, status)

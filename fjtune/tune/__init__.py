@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
@@ -18,7 +17,7 @@ from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..sim.integrate import ClosedLoop
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings
+from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
 from .config import TuneConfig
@@ -61,7 +60,7 @@ def tune(
     m = len(space.free)
     # The tangents multiply the forward run's carry by 1 + m.
     chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
-    train = train.replace(gains=jnp.broadcast_to(jnp.asarray(space.start), train.gains.shape))
+    train = with_gains(train, space.start)
     measure = sensitivity_fn(loop, train, space.free, chunk, gradient=config.gradient)
 
     cache = [measure(space.theta0)]  # the start's evaluation: sets the scales, is the first step

@@ -24,7 +24,7 @@ from ..io import save_figure, write_json, write_npz
 from ..model.robots import Robot
 from ..report.tune_figures import closed_loops, cost_history
 from ..sim.metrics import METRIC_NAMES, summarize
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, broadcast
+from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, broadcast, with_gains
 from ..sim.simulate import simulate
 from ..study.montecarlo import draw
 from . import gains_text, tune
@@ -113,7 +113,6 @@ def heldout_runs(robot: Robot, controller: str, settings: SimSettings, base: Sim
     fig_settings = dataclasses.replace(settings, save_every=stride * settings.dt)
     B = int(held.gains.shape[0])
     labels = list(gains)
-    with_gains = lambda p, g: p.replace(gains=jnp.broadcast_to(jnp.asarray(g, p.gains.dtype), p.gains.shape))
     batches = [with_gains(held, gains[k]) for k in labels] + [with_gains(broadcast(base, 1), gains[k]) for k in labels]
     batch = jax.tree.map(lambda *a: jnp.concatenate(a), *batches)
     res = simulate(robot, batch, controller=controller, settings=fig_settings, trajectories=True,

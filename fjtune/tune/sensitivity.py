@@ -29,11 +29,9 @@ from jaxtyping import Array, Bool, Float
 
 from ..errors import FjtuneError
 from ..sim import metrics, shard
-from ..sim.integrate import ClosedLoop, Signatures, run_one, time_signatures
+from ..sim.integrate import TIME_CHUNK, ClosedLoop, Signatures, run_one, time_signatures
 from ..sim.problem import SimParams, batch_size, padded_chunks
-
-_TIME_CHUNK = 128  # at most this many steps' time samples are computed together
-
+from .space import with_log_gains
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -70,16 +68,11 @@ def _join(like, reals: list, others: list):
     return jax.tree.unflatten(treedef, [next(r) if _has_tangent(k, a) else next(o) for k, a in leaves])
 
 
-def _smooth_measures(acc: metrics.Accumulator) -> tuple[Array, Array]:
-    return jnp.sqrt(acc.sum_e2 / jnp.maximum(acc.count, 1)), jnp.sqrt(acc.sum_u2 / jnp.maximum(acc.count_u, 1))
-
-
 def member(loop: ClosedLoop, free: tuple[int, ...], theta: Float[Array, " m"], p: SimParams,
            sigs: Signatures, idx) -> tuple:
     """One member: ((rms_error, rms_torque, ok), (d rms_error, d rms_torque) each (m,))."""
     s = loop.settings
-    free_idx = jnp.asarray(free, int)
-    with_theta = lambda th: p.replace(gains=p.gains.at[free_idx].set(jnp.exp(th)))
+    with_theta = lambda th: p.replace(gains=with_log_gains(p.gains, free, th))
     basis = jnp.eye(len(free), dtype=theta.dtype)
     # The m tangent directions are vmapped with the primal left unbatched (out_axes None):
     # one primal evaluation per step, m tangent evaluations fused with it.
@@ -116,21 +109,21 @@ def member(loop: ClosedLoop, free: tuple[int, ...], theta: Float[Array, " m"], p
     carry = _join(like, reals, others)
     zeros = [jnp.zeros_like(a) for a in others]  # the tangents of what has none
     tacc = jax.vmap(lambda t: _join(like, t, zeros).acc)(treals)
-    (e, u), (de, du) = jax.vmap(lambda ta: jax.jvp(_smooth_measures, (carry.acc,), (ta,)),
+    (e, u), (de, du) = jax.vmap(lambda ta: jax.jvp(metrics.rms, (carry.acc,), (ta,)),
                                 out_axes=(None, 0))(tacc)
     return (e, u, carry.status == metrics.OK), (de, du)
 
 
 def _chunk_length(n_steps: int) -> int:
-    """Steps per chunk: a divisor of n_steps near _TIME_CHUNK where there is one.
+    """Steps per chunk: a divisor of n_steps near TIME_CHUNK where there is one.
 
     A remainder chunk is a second copy of the jvp'd step in the program, and compiling that
     step is most of the compile time (1000 or 20000 steps: chunks of 125, no remainder).
     """
-    for length in range(_TIME_CHUNK, _TIME_CHUNK // 2, -1):
+    for length in range(TIME_CHUNK, TIME_CHUNK // 2, -1):
         if n_steps % length == 0:
             return length
-    return _TIME_CHUNK
+    return TIME_CHUNK
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -144,10 +137,8 @@ def _batch(loop: ClosedLoop, free: tuple[int, ...], theta, params: SimParams, si
 def _batch_jacfwd(loop: ClosedLoop, free: tuple[int, ...], theta, params: SimParams, sigs: Signatures, idx):
     """:func:`_batch` by ``jax.jacfwd`` through the forward scan of :func:`run_one`: the same
     numbers (the tangents are carried through the same scan), with JAX batching the tangents."""
-    free_idx = jnp.asarray(free, int)
-
     def measures(th):
-        p = params.replace(gains=params.gains.at[:, free_idx].set(jnp.exp(th)))
+        p = params.replace(gains=with_log_gains(params.gains, free, th))
         m, _ = jax.vmap(lambda q, i: run_one(loop, q, sigs, i, False))(p, idx)
         e, u = m["rms_error"], m["rms_torque"]
         return (e, u), (e, u, m["status"] == metrics.OK)

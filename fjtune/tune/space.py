@@ -37,7 +37,12 @@ class Space:
 
     def gains(self, theta: Float[Array, " m"]) -> Float[Array, "6"]:
         """All six gains for the free log-gains ``theta`` (traceable)."""
-        return jnp.asarray(self.start).at[jnp.asarray(self.free, int)].set(jnp.exp(theta))
+        return with_log_gains(jnp.asarray(self.start), self.free, theta)
+
+
+def with_log_gains(gains: Float[Array, "*B 6"], free: tuple[int, ...], theta: Float[Array, " m"]) -> Float[Array, "*B 6"]:
+    """``gains`` (one row or a batch) with the gains ``free`` set to exp(theta) (traceable)."""
+    return gains.at[..., jnp.asarray(free, int)].set(jnp.exp(theta))
 
 
 def _six(key: str, v) -> np.ndarray:
