@@ -14,8 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-OK, DIVERGED, NONFINITE = 0, 1, 2
-STATUS_NAMES = ("ok", "diverged", "non-finite")
+from .status import Status
+
+# Legacy aliases (the engine and callers move to Status).
+OK, DIVERGED, NONFINITE = int(Status.OK), int(Status.DIVERGED), int(Status.NONFINITE)
+STATUS_NAMES = tuple(s.label for s in Status)
 METRIC_NAMES = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque")
 
 
