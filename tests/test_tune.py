@@ -18,7 +18,6 @@ import fjtune  # noqa: F401  (float64)
 from fjtune.cli import compose_jobs, main
 from fjtune.config import build
 from fjtune.control import CONTROLLERS
-from fjtune.sim.integrate import ClosedLoop
 from fjtune.sim.problem import GAIN_NAMES
 from fjtune.study.montecarlo import draw
 from fjtune.tune import TuneConfig, tune
@@ -44,9 +43,8 @@ def measure_fd():
     """(a measure function per gradient mode, the base log-gains, the hand-written
     sensitivities' measures there, central differences of them), shared by both modes' tests."""
     c, robot, kind, base, settings, train = setup()
-    loop = ClosedLoop(robot.plant, CONTROLLERS[kind], settings)
     train = train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape))
-    make = lambda gradient: sensitivity_fn(loop, train, tuple(range(6)), TRAIN, gradient=gradient)
+    make = lambda gradient: sensitivity_fn(robot, kind, settings, train, tuple(range(6)), TRAIN, gradient=gradient)
     measure = make("sensitivity")
     theta = np.log(np.asarray(base.gains))
     h = 1e-5  # in log-gain: truncation ~h^2, rounding ~1e-16 / h, both far below the tolerance

@@ -3,6 +3,9 @@
     M(t,q1) q1'' + C(t,q1,q1') q1' + G(t,q1) + H1(x(t-tau1)) = K(t)(q2 - q1) + d1
     J(t) q2''    + B(t) q2'        + K(t)(q2 - q1) + H2(x(t-tau2)) = u + d2
 
+Every function here acts elementwise on trailing batch axes (q of shape (n, B), theta of shape
+(p, B)): the engine calls them on whole-batch vectors directly.
+
 A :class:`Plant` holds only functions of the physical-parameter vector ``theta``; the numbers
 (nominal values, perturbations, delays, scales) travel separately in :class:`PlantParams`, so a
 batch may differ in every number without recompiling. C is derived from M by Christoffel
@@ -38,6 +41,7 @@ class PlantParams:
     dist_coef: Float[Array, " c"]  # coefficients of d1, d2 (robot-specific layout)
     tau: Float[Array, "2"]  # (tau1, tau2)
     scales: Float[Array, "3"]  # perturbation, delayed-term, disturbance scales
+    torque_limit: Float[Array, " n"]  # |u_i| that reaches the joint saturates here (inf: no limit)
 
     def replace(self, **kw) -> PlantParams:
         return dataclasses.replace(self, **kw)
@@ -76,13 +80,18 @@ class Plant:
         """C(q, q') from M by Christoffel symbols of the first kind.
 
         C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) q'_i.
+
+        dM/dq_i by one jvp per joint (not jacfwd): the plant's functions act elementwise on any
+        trailing batch axes of q and theta, and a directional derivative keeps that true.
         """
         n = self.n
-        dM = jax.jacfwd(self.inertia)(q, theta)  # dM[a, b, i] = dM_ab / dq_i
+        M = lambda q_: self.inertia(q_, theta)
+        basis = lambda i: jnp.zeros_like(q).at[i].set(1.0)
+        dM = [jax.jvp(M, (q,), (basis(i),))[1] for i in range(n)]  # dM[i][a, b] = dM_ab / dq_i
         # Unrolled over the static n: batched tiny dot products are slow on CPU.
         return jnp.stack([
             jnp.stack([
-                sum(0.5 * (dM[k, j, i] + dM[k, i, j] - dM[i, j, k]) * qd[i] for i in range(n))
+                sum(0.5 * (dM[i][k, j] + dM[j][k, i] - dM[k][i, j]) * qd[i] for i in range(n))
                 for j in range(n)
             ])
             for k in range(n)
@@ -93,25 +102,41 @@ class Plant:
         return jax.jvp(lambda q_: self.inertia(q_, theta), (q,), (qd,))[1]
 
     # -- closed-form pieces used by the integrator --------------------------------------------
-    def accelerations(self, th, x, u, x_tau1, x_tau2, modes, p: PlantParams):
-        """(q1'', q2'') of eqs. (1)-(2) for state x = [q1, q1', q2, q2'] and input u.
+    def delayed_forces(self, x_tau1, x_tau2, p: PlantParams):
+        """(H1(x(t - tau1)), H2(x(t - tau2))) of eqs. (1)-(2), scaled by the delayed-term scale.
 
-        ``th`` = theta(t), the parameters at this time; ``modes`` = (s1, s2, sw): the signs
-        used for sgn(q1'), sgn(q2') and sgn(sin w t).
+        ``x_tau1`` needs only [q1, q1'] (H1 reads no actuator state); ``x_tau2`` is the whole
+        delayed state. Both are computed once per time point: the RK4 stages at the same time
+        share them.
+        """
+        n = self.n
+        s_h = p.scales[1]
+        h1 = s_h * self.h1(x_tau1[:n], x_tau1[n : 2 * n])
+        h2 = s_h * self.h2(x_tau2[:n], x_tau2[n : 2 * n], x_tau2[2 * n : 3 * n], x_tau2[3 * n :])
+        return h1, h2
+
+    def saturate(self, u, p: PlantParams):
+        """The torque that reaches the joints: u clipped to +-torque_limit (inf: u itself, exactly)."""
+        return jnp.clip(u, -p.torque_limit, p.torque_limit)
+
+    def accelerations(self, th, x, u, h1, h2, modes, p: PlantParams):
+        """(q1'', q2'') of eqs. (1)-(2) for state x = [q1, q1', q2, q2'] and commanded input u.
+
+        ``th`` = theta(t), the parameters at this time; ``h1``, ``h2``: :meth:`delayed_forces`;
+        ``modes`` = (s1, s2, sw): the signs used for sgn(q1'), sgn(q2') and sgn(sin w t). The
+        actuator sees u saturated at the torque limit (:meth:`saturate`).
         """
         n = self.n
         q1, q1d, q2, q2d = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
-        s_h, s_d = p.scales[1], p.scales[2]
+        s_d = p.scales[2]
         s1, s2, sw = modes
         M = self.inertia(q1, th)
         K = self.stiffness(th)
         spring = K * (q2 - q1)
-        h1 = s_h * self.h1(x_tau1[:n], x_tau1[n : 2 * n])
-        h2 = s_h * self.h2(x_tau2[:n], x_tau2[n : 2 * n], x_tau2[2 * n : 3 * n], x_tau2[3 * n :])
         d1 = s_d * self.d1(q1d, q2d, s1, s2, sw, p.dist_coef)
         d2 = s_d * self.d2(q1d, q2d, s1, s2, sw, p.dist_coef)
-        q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)
-        q2dd = (u + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)
+        q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
+        q2dd = (self.saturate(u, p) + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)  # (2)
         return q1dd, q2dd
 
     def switch_jump(self, th, x, modes, dmodes, p: PlantParams):

@@ -32,7 +32,7 @@ class Robot:
     def n(self) -> int:
         return self.plant.n
 
-    def plant_params(self, *, tau=(1.0, 2.0), scales=(1.0, 1.0, 1.0)) -> PlantParams:
+    def plant_params(self, *, tau=(1.0, 2.0), scales=(1.0, 1.0, 1.0), torque_limit=math.inf) -> PlantParams:
         f = lambda v: jnp.asarray(np.asarray(v, dtype=float))
         return PlantParams(
             theta0=f(self.theta0),
@@ -42,6 +42,7 @@ class Robot:
             dist_coef=f(self.dist_coef),
             tau=f(tau),
             scales=f(scales),
+            torque_limit=f(np.broadcast_to(np.asarray(torque_limit, dtype=float), (self.n,))),
         )
 
 
@@ -70,7 +71,7 @@ def _sl_d2(q1d, q2d, s1, s2, sw, c):
 SINGLE_LINK_PLANT = Plant(
     n=1,
     param_names=("M", "mgl", "K", "J", "B"),
-    inertia=lambda q, th: th[0] * jnp.ones((1, 1), q.dtype),
+    inertia=lambda q, th: th[0] * jnp.ones((1, 1) + jnp.shape(th[0]), q.dtype),
     gravity=lambda q, th: th[1] * jnp.sin(q),
     stiffness=lambda th: th[2:3],
     actuator_inertia=lambda th: th[3:4],

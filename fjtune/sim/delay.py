@@ -1,11 +1,18 @@
-"""Delay ring buffer: past states at grid points, read back by cubic Hermite interpolation.
+"""Delay ring buffer, batch-last: past states at grid points, read back by cubic Hermite
+interpolation.
 
-Storing each grid point's state and its (right-sided) time derivative makes the interpolant
-C1 and fourth-order accurate, so a delay need not be a multiple of dt and every batch member
-may have its own. Before t = 0 the history is the constant initial state.
+The buffer holds, for grid point k in slot k mod L, [q1, q1', q2, q2', q1'', q2''] of every
+member as columns: ``rows[slot]`` is a (6n, B) block, so a write is one in-place
+``dynamic_update_slice`` and a read is a slice, never a per-member gather, whenever the members
+of a batch share the read's window. Storing each grid point's state and its derivative makes
+the interpolant C1 and fourth-order accurate, so a delay need not be a multiple of dt and every
+member may have its own. Before t = 0 the history is the constant initial state.
 
-A step reads each delay at t + dt/2 and t + dt: both fall in three consecutive grid points,
-fetched with one gather (per-member gathers dominate the step on CPU otherwise).
+A step at t = k dt reads each delay at t + dt/2 and t + dt. Since the delay and dt are fixed,
+the window's position relative to k and the Hermite weights are the same at every step: they
+are computed once per run (:class:`Reads`), and a step only fetches three slots and takes a
+fixed linear combination of them. Members whose windows share their offset (equal delays up to
+a fraction of dt) read one slice; otherwise the offsets are per member and a read gathers.
 """
 
 from __future__ import annotations
@@ -17,46 +24,98 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Float, Int
 
-WIDTH = 3  # grid points one step's reads of one delay can touch (the selects below assume 3)
+from . import hermite
+
+WIDTH = 3  # grid points one step's two reads of one delay can touch
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class DelayBuffer:
-    rows: Float[Array, "L 2d"]  # [x, dx/dt] at grid point k, in slot k mod L
-    x0: Float[Array, " d"]  # the constant history before t = 0
+    rows: Float[Array, "L 6n B"]  # [q1, q1', q2, q2', q1'', q2''] of grid point k in slot k mod L
 
 
-def init(x0: Float[Array, " d"], dx0: Float[Array, " d"], length: int) -> DelayBuffer:
-    rows = jnp.broadcast_to(jnp.concatenate([x0, jnp.zeros_like(x0)]), (length, 2 * x0.shape[0]))
-    return DelayBuffer(rows=rows.at[0].set(jnp.concatenate([x0, dx0])), x0=x0)
+def layout(x: Float[Array, "4n B"], dx: Float[Array, "4n B"]) -> Float[Array, "6n B"]:
+    """The stored row of a grid point: the state and the two accelerations (the rest of dx/dt
+    is part of the state already)."""
+    n = x.shape[0] // 4
+    return jnp.concatenate([x, dx[n : 2 * n], dx[3 * n :]])
 
 
-def push(buf: DelayBuffer, k: Int[Array, ""], x: Float[Array, " d"], dx: Float[Array, " d"]) -> DelayBuffer:
-    """Store grid point k (overwrites grid point k - L)."""
-    slot = k % buf.rows.shape[0]
-    # dynamic_update_slice, not a scatter: XLA updates it in place.
-    rows = lax.dynamic_update_index_in_dim(buf.rows, jnp.concatenate([x, dx]), slot, 0)
-    return dataclasses.replace(buf, rows=rows)
+def init(x0: Float[Array, "4n B"], dx0: Float[Array, "4n B"], length: int) -> DelayBuffer:
+    """The constant history (accelerations 0) in every slot, grid point 0 in slot 0."""
+    history = layout(x0, jnp.zeros_like(dx0))
+    rows = jnp.broadcast_to(history, (length,) + history.shape)
+    return DelayBuffer(rows=lax.dynamic_update_index_in_dim(rows, layout(x0, dx0), 0, 0))
 
 
-def read_step(buf: DelayBuffer, pos: Float[Array, ""], newest: Int[Array, ""], dt: float):
-    """States at times pos * dt and (pos + 1/2) * dt, grid points up to ``newest`` stored.
+def push_row(buf: DelayBuffer, k: Int[Array, ""], row) -> DelayBuffer:
+    """Store grid point k's :func:`layout` row (overwrites grid point k - L); k is shared by the
+    batch, so this is an in-place dynamic_update_slice."""
+    return DelayBuffer(rows=lax.dynamic_update_index_in_dim(buf.rows, row, k % buf.rows.shape[0], 0))
 
-    Queries past the newest point (a delay under 1.5 dt) extrapolate the last stored cubic.
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Reads:
+    """How one delay is read at t + dt/2 and t + dt, for every step of the run."""
+
+    offset: Int[Array, "*b"]  # the window is grid points k + offset .. k + offset + 2; () when shared
+    weights: Float[Array, "2 2 3 B"]  # [half|end, value|slope, window point]: Hermite weights (slopes * dt)
+    start: Float[Array, "2 B"]  # a read is the constant history while k <= start (its time <= 0)
+
+
+def reads(tau: Float[Array, " B"], dt: float, shared: bool) -> Reads:
+    """The reads of delay ``tau`` (per member) at step ``dt``; ``shared``: every member's window
+    has the same offset (the caller checked), so the offset is one scalar and a read is a slice.
+
+    Query positions, in grid units, are k + delta (half) and k + delta + 1/2 (end) with
+    delta = 1/2 - tau/dt. The window starts at most two points before k (a delay under 1.5 dt
+    extrapolates the last stored cubic).
     """
-    L, d = buf.rows.shape[0], buf.x0.shape[0]
-    k0 = jnp.minimum(jnp.floor(pos).astype(newest.dtype), newest - (WIDTH - 1))
-    win = buf.rows[(k0 + jnp.arange(WIDTH, dtype=k0.dtype)) % L]  # one gather: (WIDTH, 2d)
+    delta = 0.5 - tau / dt
+    offset = jnp.minimum(jnp.floor(delta), -2.0)
+    rows_w = []
+    for pos in (delta, delta + 0.5):
+        j = jnp.clip(jnp.floor(pos) - offset, 0.0, 1.0)  # which of the window's two segments
+        s = pos - offset - j
+        (h00, h10, h01, h11), _ = hermite.basis(s)
+        zero = jnp.zeros_like(s)
+        first = j == 0
+        value = jnp.stack([jnp.where(first, h00, zero), jnp.where(first, h01, h00), jnp.where(first, zero, h01)])
+        slope = dt * jnp.stack([jnp.where(first, h10, zero), jnp.where(first, h11, h10), jnp.where(first, zero, h11)])
+        rows_w.append(jnp.stack([value, slope]))
+    off = offset.astype(jnp.int32)
+    return Reads(offset=off[0] if shared else off, weights=jnp.stack(rows_w), start=jnp.stack([-delta, -delta - 0.5]))
 
-    def at(p):
-        j = jnp.clip(jnp.floor(p).astype(k0.dtype) - k0, 0, WIDTH - 2)
-        s = p - (k0 + j)
-        a = jnp.where(j == 0, win[0], win[1])  # static slices and a select, not a gather
-        b = jnp.where(j == 0, win[1], win[2])
-        s2, s3 = s * s, s * s * s
-        value = ((2 * s3 - 3 * s2 + 1) * a[:d] + (s3 - 2 * s2 + s) * dt * a[d:]
-                 + (3 * s2 - 2 * s3) * b[:d] + (s3 - s2) * dt * b[d:])
-        return jnp.where(p <= 0, buf.x0, value)
 
-    return at(pos), at(pos + 0.5)
+def window(buf: DelayBuffer, r: Reads, k: Int[Array, ""]) -> list:
+    """The three stored rows a step at t = k dt reads for one delay: slices when the offset is
+    shared, else a gather per slot. Works on any buffer ``(L, ..., B)`` (the tangent buffer of
+    the sensitivities has a direction axis in the middle)."""
+    L = buf.rows.shape[0]
+    if r.offset.ndim == 0:  # one window for the batch: three slices
+        return [lax.dynamic_index_in_dim(buf.rows, (k + r.offset + i) % L, 0, keepdims=False) for i in range(WIDTH)]
+    shape = (1,) * (buf.rows.ndim - 1) + r.offset.shape
+    return [jnp.take_along_axis(buf.rows, ((k + r.offset + i) % L).reshape(shape), axis=0)[0] for i in range(WIDTH)]
+
+
+def combine(win: list, r: Reads, k: Int[Array, ""], x0, width: int):
+    """(state at t + dt/2 - tau, at t + dt - tau) from a :func:`window`: the first ``width``
+    state components (2n: [q1, q1'], enough for H1; 4n: the whole state); ``x0`` is the
+    constant history before t = 0. Linear in (win, x0) for fixed weights."""
+    n = win[0].shape[0] // 6
+    # d/dt of [q1, q1', q2, q2'] is [q1', q1'', q2', q2'']: rows n:2n, 4n:5n, 3n:4n, 5n:6n
+    value_rows = [w[:width] for w in win]
+    slope_rows = [jnp.concatenate([w[n : 2 * n], w[4 * n : 5 * n], w[3 * n : 4 * n], w[5 * n :]])[:width] for w in win]
+    out = []
+    for a in range(2):
+        wv, ws = r.weights[a, 0], r.weights[a, 1]
+        val = sum(wv[i] * value_rows[i] + ws[i] * slope_rows[i] for i in range(WIDTH))
+        out.append(jnp.where(k <= r.start[a], x0[:width], val))
+    return out[0], out[1]
+
+
+def read(buf: DelayBuffer, r: Reads, k: Int[Array, ""], x0, width: int):
+    """:func:`combine` of :func:`window`: one delay's two reads at step k."""
+    return combine(window(buf, r, k), r, k, x0, width)

@@ -2,7 +2,10 @@
 
 RMS error and the empirical ultimate bound are taken over the grid points of the settle
 window [t_s, t_end]; |.| is the Euclidean norm over joints. Peak torque is the largest |u_i|
-over the run and the joints; RMS torque the RMS of |u| over the run.
+over the run and the joints; RMS torque the RMS of |u| over the run; both are of the commanded
+torque (before any saturation). The saturated fraction is the share of grid points at which
+some joint's command exceeds its torque limit. Batch-last: every field is a (B,) vector, the
+counts (the same for every member) are scalars.
 """
 
 from __future__ import annotations
@@ -12,54 +15,71 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .status import Status
 
-# Legacy aliases (the engine and callers move to Status).
+METRIC_NAMES = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque")
+# Legacy aliases until every caller uses Status.
 OK, DIVERGED, NONFINITE = int(Status.OK), int(Status.DIVERGED), int(Status.NONFINITE)
 STATUS_NAMES = tuple(s.label for s in Status)
-METRIC_NAMES = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque")
+SMOOTH_MAX_POWER = 16  # the p of the p-norm that stands in for the peak torque in gradients
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Accumulator:
-    sum_e2: Float[Array, ""]
-    count: Float[Array, ""]
-    max_e: Float[Array, ""]
-    max_u: Float[Array, ""]
-    sum_u2: Float[Array, ""]
-    count_u: Float[Array, ""]
+    sum_e2: Float[Array, " B"]  # sum of |e|^2 over the settle window's grid points
+    max_e: Float[Array, " B"]  # max |e| there: the empirical ultimate bound
+    max_u: Float[Array, " B"]  # max |u_i| over the run
+    sum_u2: Float[Array, " B"]  # sum of |u|^2 over the run
+    sum_up: Float[Array, " B"]  # sum of |u_i|^p over the run: the smooth peak's p-norm
+    saturated: Float[Array, " B"]  # grid points with some |u_i| over its torque limit
+    peak_x: Float[Array, " B"]  # max |x| over the run (how far a transient went)
+    count: Float[Array, ""]  # grid points in the settle window
+    count_u: Float[Array, ""]  # grid points in the run
 
 
-def start(dtype) -> Accumulator:
-    z = jnp.zeros((), dtype)
-    return Accumulator(z, z, z, z, z, z)
+def start(batch: int, dtype) -> Accumulator:
+    z = jnp.zeros((batch,), dtype)
+    s = jnp.zeros((), dtype)
+    return Accumulator(z, z, z, z, z, z, z, s, s)
 
 
-def update(acc: Accumulator, e, u, in_window) -> Accumulator:
-    e2 = jnp.sum(e * e)
-    in_window = jnp.asarray(in_window)
-    w = in_window.astype(e2.dtype)
+def update(acc: Accumulator, e: Float[Array, "n B"], u: Float[Array, "n B"], x_norm: Float[Array, " B"],
+           in_window: Bool[Array, ""], take: Bool[Array, " B"], limit: Float[Array, "n B"]) -> Accumulator:
+    """Add one grid point; members with ``take`` false (stopped) keep their sums."""
+    e2 = jnp.sum(e * e, axis=0)
+    au = jnp.abs(u)
+    w = jnp.asarray(in_window).astype(e2.dtype)
+    keep = lambda new, old: jnp.where(take, new, old)
     return Accumulator(
-        sum_e2=acc.sum_e2 + w * e2,
+        sum_e2=keep(acc.sum_e2 + w * e2, acc.sum_e2),
+        max_e=keep(jnp.where(in_window, jnp.maximum(acc.max_e, jnp.sqrt(e2)), acc.max_e), acc.max_e),
+        max_u=keep(jnp.maximum(acc.max_u, jnp.max(au, axis=0)), acc.max_u),
+        sum_u2=keep(acc.sum_u2 + jnp.sum(u * u, axis=0), acc.sum_u2),
+        sum_up=keep(acc.sum_up + jnp.sum(au**SMOOTH_MAX_POWER, axis=0), acc.sum_up),
+        saturated=keep(acc.saturated + jnp.any(au > limit, axis=0).astype(e2.dtype), acc.saturated),
+        peak_x=keep(jnp.maximum(acc.peak_x, x_norm), acc.peak_x),
         count=acc.count + w,
-        max_e=jnp.where(in_window, jnp.maximum(acc.max_e, jnp.sqrt(e2)), acc.max_e),
-        max_u=jnp.maximum(acc.max_u, jnp.max(jnp.abs(u))),
-        sum_u2=acc.sum_u2 + jnp.sum(u * u),
         count_u=acc.count_u + 1,
     )
 
 
-def rms(acc: Accumulator) -> tuple[Float[Array, ""], Float[Array, ""]]:
+def rms(acc: Accumulator) -> tuple[Float[Array, " B"], Float[Array, " B"]]:
     """(RMS error over the settle window, RMS torque over the run): the smooth measures."""
     return jnp.sqrt(acc.sum_e2 / jnp.maximum(acc.count, 1)), jnp.sqrt(acc.sum_u2 / jnp.maximum(acc.count_u, 1))
 
 
+def smooth_peak(acc: Accumulator) -> Float[Array, " B"]:
+    """(sum over the run and joints of |u_i|^p)^(1/p): a smooth stand-in for the peak torque
+    (>= it, within a factor (grid points x joints)^(1/p))."""
+    return acc.sum_up ** (1.0 / SMOOTH_MAX_POWER)
+
+
 def finish(acc: Accumulator, status) -> dict:
     """The run's measures; a member that failed reports inf, never a number to average."""
-    bad = status != OK
+    bad = status != Status.OK
     inf = jnp.inf
     rms_error, rms_torque = rms(acc)
     return {
@@ -67,16 +87,22 @@ def finish(acc: Accumulator, status) -> dict:
         "ultimate_bound": jnp.where(bad, inf, acc.max_e),
         "peak_torque": jnp.where(bad, inf, acc.max_u),
         "rms_torque": jnp.where(bad, inf, rms_torque),
+        "smooth_peak": jnp.where(bad, inf, smooth_peak(acc)),
+        "saturated_fraction": acc.saturated / jnp.maximum(acc.count_u, 1),
+        "peak_state": acc.peak_x,
         "status": status,
     }
 
 
 def summarize(metrics: dict) -> dict:
-    """count, failure rate and mean/median/p95/max of each measure over the members that are ok."""
+    """count, failures (diverged or non-finite), unresolved members and the failure rate, and
+    mean/median/p95/max of each measure over the members that are ok."""
     status = np.asarray(metrics["status"])
-    ok = status == OK
-    out = {"count": int(status.size), "failures": int((~ok).sum()),
-           "failure_rate": float((~ok).mean()) if status.size else float("nan")}
+    ok = Status.is_ok(status)
+    failed = Status.is_failure(status)
+    out = {"count": int(status.size), "failures": int(failed.sum()),
+           "unresolved": int((status == Status.UNRESOLVED).sum()),
+           "failure_rate": float(failed.mean()) if status.size else float("nan")}
     for name in METRIC_NAMES:
         v = np.asarray(metrics[name])[ok]
         for stat, fn in (("mean", np.mean), ("median", np.median), ("p95", lambda a: np.percentile(a, 95)), ("max", np.max)):

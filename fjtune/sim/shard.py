@@ -2,7 +2,7 @@
 
 With one device everything passes through untouched. With several (GPUs on one host, or every
 process's devices after ``jax.distributed.initialize()``), each chunk's members are split evenly
-over the devices and the per-signature time tables are replicated; members never interact, so
+over the devices and the distinct reference rows are replicated; members never interact, so
 each device runs its share of the same program and the numbers do not change.
 """
 
@@ -40,12 +40,12 @@ def _put(tree, sharding: NamedSharding):
     return jax.tree.map(one, tree)
 
 
-def place(params, sigs, idx):
-    """(members split over the devices, signatures replicated, rows split like the members)."""
+def place(members, replicated=None):
+    """(``members`` split over the devices on their leading axis, ``replicated`` on every device)."""
     if jax.device_count() == 1:
-        return params, sigs, idx
-    split, replicated = _shardings()
-    return _put(params, split), _put(sigs, replicated), _put(idx, split)
+        return members, replicated
+    split, rep = _shardings()
+    return _put(members, split), (None if replicated is None else _put(replicated, rep))
 
 
 def fetch(tree):

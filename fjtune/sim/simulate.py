@@ -1,13 +1,27 @@
-"""``fjtune.simulate``: a batch of parameters in, metrics (and trajectories) out, as arrays.
+"""``fjtune.simulate``: a batch of parameters in, per-member verdicts, measures (and
+trajectories) out, as arrays.
 
-Long batches run in chunks sized to a memory budget; the last chunk is padded to the chunk
-size so one compiled program serves the whole batch, and since members never interact the
-numbers do not depend on the chunking.
+The batch is organised before it is compiled and run:
+
+- Steps. With ``StepControl(auto=True)`` (``sim.dt=auto``) each member's step is the accuracy
+  step ``dt_max`` unless its stiffness (:mod:`.stability`) needs a smaller one; members are
+  grouped by step, so one stiff member does not slow the rest. An explicit step is used as
+  given, and a member it leaves outside RK4's stability region is flagged
+  (``step_margin < 1``), not silently trusted.
+- Delays. Within a group, members are ordered by their delay windows' offsets, so that a chunk
+  whose members share them reads the delay buffer by slices (the common case: the delays are
+  the experiment's); other chunks gather per member.
+- Chunks are sized to a memory budget and padded to one size (one compiled program per
+  layout); members never interact, so the numbers do not depend on the chunking.
+- Verification (``StepControl(verify=True)``, :mod:`.verify`): failed members, members with a
+  thin margin and a random sample are re-run at smaller steps, and the verdict is the one two
+  steps agree on.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -16,30 +30,160 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from . import shard
-from .integrate import ClosedLoop, run_batch, time_signatures
+from . import forward, shard, stability, verify
+from .closed_loop import ClosedLoop
 from .problem import SimParams, SimSettings, batch_size, padded_chunks
+from .step import Stepper
 
 _BYTES = 8
 
 
 @dataclasses.dataclass(frozen=True)
+class StepControl:
+    """How each member's step is chosen and how verdicts are checked (host-side policy)."""
+
+    auto: bool = True  # the accuracy step dt_max unless stability needs a smaller one
+    dt_max: float = 1e-3  # the accuracy step (meets the paper cases' 1e-5 rad)
+    safety: float = 0.8  # auto steps keep every mode inside safety x the region's boundary
+    jac_points: int = 3  # Jacobians taken along the run (besides t = 0)
+    verify: bool = False  # re-run failed, thin-margin and sampled members at smaller steps
+    refine_factor: int = 4  # each refinement divides the step by this
+    refine_levels: int = 2  # at most this many refinements (dt/4, dt/16)
+    sample_fraction: float = 0.02  # ok members re-run at random (an error bar on the numerics)
+    rtol: float = 0.01  # an ok member's ultimate bound must agree across two steps to this
+    thin_margin: float = 1.25  # members whose margin along the run is below this are verified
+
+    def __post_init__(self):
+        if not (isinstance(self.refine_factor, int) and self.refine_factor >= 2):
+            raise FjtuneError("sim.refine_factor", self.refine_factor, "must be an integer >= 2")
+        if not (isinstance(self.refine_levels, int) and self.refine_levels >= 1):
+            raise FjtuneError("sim.refine_levels", self.refine_levels, "must be an integer >= 1")
+        if not 0 <= self.sample_fraction <= 1:
+            raise FjtuneError("sim.verify_fraction", self.sample_fraction, "must be in [0, 1]")
+        if not (math.isfinite(self.rtol) and self.rtol > 0):
+            raise FjtuneError("sim.verify_rtol", self.rtol, "must be a finite number > 0")
+        if not 0 < self.safety <= 1:
+            raise FjtuneError("sim.stability_safety", self.safety, "must be in (0, 1]")
+
+
+@dataclasses.dataclass(frozen=True)
 class SimResult:
-    metrics: dict  # name -> (B,) array; "status" is 0 ok, 1 diverged, 2 non-finite
+    metrics: dict  # name -> (B,) array; "status" holds Status codes
     t: np.ndarray | None = None  # (T,) save times
     trajectories: dict | None = None  # name -> (B, T, n) arrays
 
 
 def member_bytes(robot: Robot, settings: SimSettings, save: bool) -> int:
-    """Rough peak memory of one member: the ring buffer, scan temporaries and the trajectory."""
-    d = 4 * robot.n
-    buf = 2 * settings.buffer_len * d * _BYTES * 3  # buffer, its update and the carry copy
+    """Rough peak memory of one member: the ring buffer (and its update), scan temporaries and
+    the trajectory."""
+    buf = 2 * settings.buffer_len * 6 * robot.n * _BYTES
     traj = (settings.n_steps // settings.save_stride + 1) * (7 * robot.n) * _BYTES if save else 0
-    return buf + 2 * traj
+    return buf + 2 * traj + 4096
 
 
 def chunk_size_for(robot: Robot, settings: SimSettings, save: bool, budget_mb: float) -> int:
     return max(1, int(budget_mb * 2**20 // member_bytes(robot, settings, save)))
+
+
+def _distinct(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(index of one member per distinct row, each member's row number)."""
+    flat = np.concatenate([np.asarray(a).reshape(a.shape[0], -1) for a in rows], axis=1)
+    _, first, inverse = np.unique(flat, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1).astype(np.int32)
+
+
+def _reference_rows(chunk: SimParams):
+    """(the chunk's distinct reference rows, each member's row, or None when there is one):
+    the reference sample (F0 and its derivatives) depends on the nominal model and the
+    reference only."""
+    ref = chunk.ref
+    first, idx = _distinct([chunk.plant.theta0, ref.omega[:, None], ref.amplitude, ref.phase, ref.offset])
+    rows = jax.tree.map(lambda a: a[first], chunk)
+    return rows, (None if len(first) == 1 else jnp.asarray(idx))
+
+
+def _delay_keys(params: SimParams, dt: float) -> np.ndarray:
+    """Each member's delay-window offsets (both delays) at step dt: members with equal keys read
+    the buffer through the same slices."""
+    tau = np.asarray(params.plant.tau, float)
+    return np.minimum(np.floor(0.5 - tau / dt), -2).astype(np.int64)
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda a: a[idx], tree)
+
+
+@dataclasses.dataclass(frozen=True)
+class Engine:
+    """One robot, controller and settings; runs any batch at any step (compiled per layout)."""
+
+    robot: Robot
+    controller: str
+    settings: SimSettings
+    chunk_size: int | None = None
+    memory_budget_mb: float = 2048.0
+    progress: bool = False
+
+    def stepper(self, dt: float) -> Stepper:
+        return Stepper(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]),
+                       dataclasses.replace(self.settings, dt=float(dt)))
+
+    def _chunks(self, params: SimParams, st: Stepper, save: bool):
+        """(members in order, [(real members, chunk, shared delays)]): members ordered by their
+        delay windows so that chunks share them where the batch allows."""
+        B = batch_size(params)
+        keys = _delay_keys(params, st.settings.dt)
+        order = np.lexsort(keys.T[::-1])
+        size = self.chunk_size or chunk_size_for(self.robot, st.settings, save, self.memory_budget_mb)
+        size = shard.round_to_devices(min(size, B))
+        out = []
+        for start, (m, chunk) in zip(range(0, B, size), padded_chunks(_take(params, order), size)):
+            k = keys[order[start : start + m]]
+            out.append((m, chunk, bool(np.all(k == k[0]))))
+        return order, out
+
+    def run(self, params: SimParams, dt: float, *, save: bool = False, jac_points: int = 0):
+        """Every member of ``params`` at step ``dt``: (metrics (B,), trajectories (B, T, k) or
+        None, Jacobians (points, B, S, S) or None), in the members' order."""
+        st = self.stepper(dt)
+        stride = st.settings.save_stride if save else 0
+        order, chunks = self._chunks(params, st, save)
+        if self.progress and len(chunks) > 1:
+            from tqdm.auto import tqdm
+
+            chunks = tqdm(chunks, unit="chunk", desc=f"simulate {batch_size(params)} (dt={dt:.3g})")
+        pieces = []
+        for m, chunk, shared in chunks:
+            rows, idx = _reference_rows(chunk)
+            placed, rows = shard.place(chunk, rows)
+            if idx is not None:
+                idx = shard.place(idx)[0]
+            out = shard.fetch(forward.run(st, placed, rows, idx, shared_delays=shared,
+                                          save_stride=stride, jac_points=jac_points))
+            met, traj, jac = out
+            pieces.append((jax.tree.map(lambda a: np.asarray(a)[:m], met),
+                           None if traj is None else jax.tree.map(lambda a: np.asarray(a)[:m], traj),
+                           None if jac is None else np.asarray(jac)[:, :m]))
+        inverse = np.argsort(order)
+        met = jax.tree.map(lambda *a: np.concatenate(a)[inverse], *[p[0] for p in pieces])
+        traj = None if not save else jax.tree.map(lambda *a: np.concatenate(a)[inverse], *[p[1] for p in pieces])
+        jac = None if not jac_points else np.concatenate([p[2] for p in pieces], axis=1)[:, inverse]
+        return met, traj, jac
+
+    def start_stiffness(self, params: SimParams, points: int) -> np.ndarray:
+        """Each member's stable step from the Jacobians at the start (:func:`forward.start_jacobians`)."""
+        st = self.stepper(self.settings.dt)
+        B = batch_size(params)
+        size = shard.round_to_devices(min(self.chunk_size or 4096, B))
+        out = []
+        for m, chunk in padded_chunks(params, size):
+            rows, idx = _reference_rows(chunk)
+            placed, rows = shard.place(chunk, rows)
+            if idx is not None:
+                idx = shard.place(idx)[0]
+            jac = np.asarray(shard.fetch(forward.start_jacobians(st, placed, rows, idx, points=points)))[:, :m]
+            out.append(np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
+        return np.concatenate(out)
 
 
 def simulate(
@@ -48,6 +192,7 @@ def simulate(
     *,
     controller: str = "observer",
     settings: SimSettings = SimSettings(),
+    step: StepControl = StepControl(auto=False),
     trajectories: bool = False,
     chunk_size: int | None = None,
     memory_budget_mb: float = 2048.0,
@@ -56,28 +201,67 @@ def simulate(
 ) -> SimResult:
     """Simulate every member of ``params`` (leaves with a leading batch axis).
 
-    Returns per-member metrics ``rms_error, ultimate_bound, peak_torque, rms_torque, status,
-    t_final`` and, with ``trajectories=True``, the states every ``settings.save_every``.
+    Returns per-member ``rms_error, ultimate_bound, peak_torque, rms_torque,
+    saturated_fraction, peak_state, status, t_final`` and the numerics behind each verdict:
+    ``dt`` (the step that decided it), ``step_margin`` (how far that step sits inside RK4's
+    stability region along the run: < 1 is outside), ``stable_step``, ``verified``,
+    ``bound_change`` (relative change of the ultimate bound under refinement, nan if not
+    re-run); with ``trajectories=True`` also the states every ``settings.save_every``.
+
+    ``step`` chooses the step (``StepControl(auto=True)``: per member, from its stiffness; the
+    default uses ``settings.dt`` for everyone) and whether verdicts are verified by refinement.
     """
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
-    loop = ClosedLoop(robot.plant, CONTROLLERS[controller], settings)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
+    engine = Engine(robot, controller, settings, chunk_size, memory_budget_mb, progress)
     B = batch_size(params)
-    size = chunk_size or chunk_size_for(robot, settings, trajectories, memory_budget_mb)
-    size = shard.round_to_devices(min(size, B))  # an even split of every chunk over the devices
-    chunks = padded_chunks(params, size)
-    if progress:
-        from tqdm.auto import tqdm
+    stable0 = engine.start_stiffness(params, step.jac_points)
+    if step.auto:
+        dts = stability.step_for(stable0, step.dt_max, settings.save_every, step.safety)
+    else:
+        dts = np.full(B, settings.dt)
+    run = lambda idx, d, save=False: _run_by_step(engine, _take(params, idx), d, save, step.jac_points, stable0[idx])
+    everyone = np.arange(B)
+    met, traj = run(everyone, dts, trajectories)
+    if step.auto:  # the state along the run can stiffen the loop: once more where it did
+        dts2 = stability.step_for(met["stable_step"], step.dt_max, settings.save_every, step.safety)
+        redo = np.flatnonzero(dts2 < dts)
+        if len(redo):
+            m2, t2 = run(redo, dts2[redo], trajectories)
+            for k, v in m2.items():
+                met[k][redo] = v
+            if trajectories:
+                for k, v in t2.items():
+                    traj[k][redo] = v
+    if step.verify:
+        met = verify.refine(lambda idx, d: run(idx, d)[0], params, met, step)
+    else:
+        met["verified"] = np.zeros(B, bool)
+        met["bound_change"] = np.full(B, np.nan)
+    t = np.arange(traj["q1"].shape[1]) * settings.save_every if trajectories else None
+    return SimResult(metrics=met, t=t, trajectories=traj)
 
-        chunks = tqdm(chunks, unit="chunk", desc=f"simulate {B}")
-    pieces = []
-    for m, chunk in chunks:
-        sigs, idx = time_signatures(chunk)
-        out = shard.fetch(run_batch(loop, *shard.place(chunk, sigs, idx), trajectories))
-        pieces.append(jax.tree.map(lambda a: a[:m], out))
-    mets, trajs = (jax.tree.map(lambda *a: np.concatenate(a), *[p[j] for p in pieces]) for j in (0, 1))
-    t = None
-    if trajectories:
-        t = np.arange(trajs["q1"].shape[1]) * settings.save_every
-    return SimResult(metrics=mets, t=t, trajectories=trajs)
+
+def _run_by_step(engine: Engine, params: SimParams, dts: np.ndarray, save: bool, jac_points: int,
+                 stable0: np.ndarray):
+    """Every member at its own step (``dts``), grouped by step; metrics with ``dt``,
+    ``stable_step`` and ``step_margin``: from the Jacobians at the start (``stable0``) and
+    along the run (those of a member that has failed by then are not finite and are skipped)."""
+    B = batch_size(params)
+    met, traj = {}, {}
+    for dt in np.unique(dts):
+        idx = np.flatnonzero(dts == dt)
+        part = params if len(idx) == B else _take(params, idx)
+        m, tr, jac = engine.run(part, float(dt), save=save, jac_points=jac_points)
+        stable = stable0[idx]
+        if jac_points:
+            along = stability.stable_step(stability.eigenvalues(jac))  # inf where not finite
+            stable = np.minimum(stable, np.min(along, axis=0))
+        m = dict(m, dt=np.full(len(idx), dt), stable_step=stable, step_margin=stable / dt)
+        for k, v in m.items():
+            met.setdefault(k, np.empty((B,) + v.shape[1:], v.dtype))[idx] = v
+        if save:
+            for k, v in tr.items():
+                traj.setdefault(k, np.empty((B,) + v.shape[1:], v.dtype))[idx] = v
+    return met, (traj if save else None)

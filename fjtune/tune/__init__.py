@@ -16,7 +16,6 @@ from jaxtyping import Float
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from ..sim.integrate import ClosedLoop
 from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
@@ -56,12 +55,11 @@ def tune(
     space = space_from(config, np.asarray(train.gains[0]))
     opt = optimizer(config.optimizer, config.lr, config.clip_norm, config.max_bad_steps)
     obj = objective_from(config, settings.t_end - settings.settle_time)
-    loop = ClosedLoop(robot.plant, CONTROLLERS[controller], settings)
     m = len(space.free)
     # The tangents multiply the forward run's carry by 1 + m.
     chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
     train = with_gains(train, space.start)
-    measure = sensitivity_fn(loop, train, space.free, chunk, gradient=config.gradient)
+    measure = sensitivity_fn(robot, controller, settings, train, space.free, chunk, gradient=config.gradient)
 
     cache = [measure(space.theta0)]  # the start's evaluation: sets the scales, is the first step
     if config.normalize:

@@ -1,0 +1,245 @@
+"""The batch-level RK4 step of the closed loop: whole-batch vectors, per-member physics vmapped.
+
+Layout (batch-last): every state component is a row of a (rows, B) array, the delay buffer is
+(L, 6n, B), the step index k is one scalar for the whole batch. The per-member functions of
+:class:`~fjtune.sim.closed_loop.ClosedLoop` (and the plant's and controller's under them) act
+elementwise on trailing batch axes, so they are called on whole-batch vectors as they are: one
+robot's equations, evaluated for every member at once. (``jax.vmap`` over the trailing axis
+would move the batch to the front inside the per-member code and make XLA transpose between
+layouts.) The RK4 combination, the delay buffer (an in-place ``dynamic_update_slice`` per step,
+slices for the reads) and the measures act on the same vectors: XLA fuses a step into a few
+wide loops.
+
+Time-only inputs. theta(t) = theta0 + s amp sin(w t + phi) is advanced by rotating the phases'
+(sin, cos) by w dt/2 and w dt each step (no trigonometry in the step; exact values are taken
+again at every chunk start, so rounding cannot accumulate). The reference sample (qr, F0, F0',
+F0'' from the nominal model: nested derivatives, the expensive part) is tabulated per chunk of
+steps for the batch's distinct references (:mod:`.scan`) and enters the step as data.
+
+Verdicts (errors as values): a member whose numbers turn non-finite stops accumulating
+measures; one that exceeds ``divergence_threshold`` keeps integrating, so a transient that goes
+past it and comes back is told from growth without bound (:func:`status_of`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from ..control.base import Nominal
+from ..model.reference import RefSample, reference_sample
+from . import delay, metrics
+from .closed_loop import ClosedLoop
+from .problem import SimParams, SimSettings
+from .status import Status
+
+# Flag bits of a member's run (reduced to a Status by status_of).
+NONFINITE_BIT, OVER_BIT, OVER_IN_WINDOW_BIT = 1, 2, 4
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Constants:
+    """What one run needs besides its carry, fixed for the whole run (batch-last)."""
+
+    p: SimParams  # every leaf (..., B)
+    nom: Nominal  # (n, B) each
+    reads1: delay.Reads  # H1's delay
+    reads2: delay.Reads  # H2's delay
+    pert: Float[Array, "P B"]  # s * amp: theta = theta0 + pert * sin(phase)
+    rot: Float[Array, "2 2 P B"]  # [half|full step, cos|sin] of w dt/2 and w dt
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Carry:
+    k: Int[Array, ""]  # grid index of the current time t = k dt (shared)
+    y: Float[Array, "S B"]  # [x, c]: plant state [q1, q1', q2, q2'] and controller state
+    f: Float[Array, "S B"]  # dy/dt at (t, y) with the held modes
+    u: Float[Array, "n B"]  # commanded torque there
+    z: object  # controller's discrete state, leaves (..., B)
+    modes: tuple  # (sgn q1', sgn q2', square wave), each (n, B) / (B,), held over the step
+    next_switch: Float[Array, " B"]  # time of the square wave's next switch
+    phase: Float[Array, "2 P B"]  # (sin, cos) of the perturbations' phases w t + phi at t
+    buf: delay.DelayBuffer
+    acc: metrics.Accumulator
+    flags: Int[Array, " B"]  # NONFINITE_BIT | OVER_BIT | OVER_IN_WINDOW_BIT
+    k_stop: Int[Array, " B"]  # first grid index with a non-finite number (huge if none)
+
+
+def batch_last(tree):
+    """(B, ...) leaves to (..., B)."""
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), tree)
+
+
+def batch_first(tree):
+    return jax.tree.map(lambda a: jnp.moveaxis(a, -1, 0), tree)
+
+
+def phases(p: SimParams, t) -> Float[Array, "2 P B"]:
+    """(sin, cos) of w t + phi, exactly (batch-last params)."""
+    arg = p.plant.pert_freq * t + p.plant.pert_phase
+    return jnp.stack([jnp.sin(arg), jnp.cos(arg)])
+
+
+@dataclasses.dataclass(frozen=True)
+class Stepper:
+    """The step of one compiled program: structure and settings (static); numbers in Constants."""
+
+    loop: ClosedLoop
+    settings: SimSettings
+
+    @property
+    def blind(self) -> bool:
+        return self.settings.switching == "blind"
+
+    # -- pieces ----------------------------------------------------------------------------
+    def constants(self, p: SimParams, shared_delays: bool) -> Constants:
+        """Per-run constants of the batch-last params ``p``."""
+        h = self.settings.dt
+        w = p.plant.pert_freq
+        rot = jnp.stack([jnp.stack([jnp.cos(w * h / 2), jnp.sin(w * h / 2)]), jnp.stack([jnp.cos(w * h), jnp.sin(w * h)])])
+        tau = p.plant.tau
+        return Constants(
+            p=p, nom=self.loop.nominal(p),
+            reads1=delay.reads(tau[0], h, shared_delays), reads2=delay.reads(tau[1], h, shared_delays),
+            pert=p.plant.scales[0] * p.plant.pert_amp, rot=rot,
+        )
+
+    def derivative(self, c: Constants, y, theta, ref: RefSample, forces, modes, z):
+        """(dy/dt, u) of every member (``ref`` fields (n, B) or (n, 1): shared)."""
+        return self.loop.derivative(y, theta, ref, forces[0], forces[1], modes, z, c.nom, c.p)
+
+    def windows(self, c: Constants, buf: delay.DelayBuffer, k):
+        """The stored rows the step at t = k dt reads, for both delays (slices or gathers:
+        the only part of a step that touches the buffer besides the push)."""
+        return delay.window(buf, c.reads1, k), delay.window(buf, c.reads2, k)
+
+    def delayed_forces(self, c: Constants, wins, k):
+        """((H1, H2) at t + dt/2, (H1, H2) at t + dt) from the step's :meth:`windows`: once per
+        time point, shared by the RK4 stages there."""
+        n, x0 = self.loop.n, c.p.x0
+        x1h, x1e = delay.combine(wins[0], c.reads1, k, x0, 2 * n)
+        x2h, x2e = delay.combine(wins[1], c.reads2, k, x0, 4 * n)
+        forces = self.loop.plant.delayed_forces
+        return forces(x1h, x2h, c.p.plant), forces(x1e, x2e, c.p.plant)
+
+    def stage_modes(self, modes, t, y):
+        if not self.blind:
+            return modes
+        s1, s2, sw = self.loop.blind_modes(t, y[: 4 * self.loop.n])
+        return s1, s2, jnp.broadcast_to(sw, y.shape[-1:])
+
+    # -- t = 0 -------------------------------------------------------------------------------
+    def init(self, c: Constants, ref0: RefSample) -> Carry:
+        """The carry at t = 0; ``ref0``: the reference sample at t = 0 (fields (n, B) or (n, 1))."""
+        loop, s, p = self.loop, self.settings, c.p
+        n = loop.n
+        B = p.x0.shape[-1]
+        dtype = p.x0.dtype
+        y0, z0 = loop.initial_state(p, ref0)
+        x0 = p.x0
+        forces = loop.plant.delayed_forces(x0, x0, p.plant)  # constant history
+        theta0 = p.plant.theta0 + c.pert * jnp.sin(p.plant.pert_phase)
+        s1, s2, sw = loop.initial_modes(y0, theta0, ref0, forces[0], forces[1], z0, c.nom, p, blind=self.blind)
+        modes = (s1, s2, jnp.broadcast_to(sw, (B,)))
+        f0, u0 = self.derivative(c, y0, theta0, ref0, forces, modes, z0)
+        acc = metrics.update(metrics.start(B, dtype), x0[:n] - ref0.qr, u0, jnp.sqrt(jnp.sum(x0 * x0, axis=0)),
+                             jnp.asarray(s.settle_time <= 0), jnp.ones(B, bool), p.plant.torque_limit)
+        return Carry(
+            k=jnp.zeros((), jnp.int32), y=y0, f=f0, u=u0, z=z0, modes=modes,
+            next_switch=jnp.broadcast_to(loop.first_switch(dtype), (B,)),
+            phase=phases(p, jnp.zeros((), dtype)), buf=delay.init(x0, f0[: 4 * n], s.buffer_len), acc=acc,
+            flags=jnp.zeros(B, jnp.int32), k_stop=jnp.full(B, jnp.iinfo(jnp.int32).max, jnp.int32),
+        )
+
+    # -- one step ----------------------------------------------------------------------------
+    def step(self, c: Constants, carry: Carry, refs: tuple[RefSample, RefSample]) -> Carry:
+        """Advance every member by dt; ``refs``: reference samples at t + dt/2 and t + dt."""
+        new, row = self.advance(c, dataclasses.replace(carry, buf=None), self.windows(c, carry.buf, carry.k), refs)
+        return dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row))
+
+    def advance(self, c: Constants, carry: Carry, wins, refs: tuple[RefSample, RefSample]):
+        """The step without the buffer: (the carry at t + dt with ``buf=None``, the row to
+        store for grid point k + 1). ``wins``: :meth:`windows` at this step. Pure in its
+        inputs, so the sensitivities differentiate exactly this."""
+        loop, s = self.loop, self.settings
+        n, h = loop.n, s.dt
+        k, y, z = carry.k, carry.y, carry.z
+        t = k.astype(y.dtype) * h
+        ref_half, ref_end = refs
+
+        # theta(t + h/2), theta(t + h): rotations of the phases (no trigonometry here)
+        sn, cs = carry.phase[0], carry.phase[1]
+        (ch, sh), (c1, s1) = c.rot[0], c.rot[1]
+        theta0 = c.p.plant.theta0
+        th_half = theta0 + c.pert * (sn * ch + cs * sh)
+        s_end, c_end = sn * c1 + cs * s1, cs * c1 - sn * s1
+        th_end = theta0 + c.pert * s_end
+
+        f_half, f_end = self.delayed_forces(c, wins, k)
+        modes = carry.modes
+        F = lambda yy, tt, th, ref, frc: self.derivative(c, yy, th, ref, frc, self.stage_modes(modes, tt, yy), z)[0]
+        k1 = carry.f
+        k2 = F(y + h / 2 * k1, t + h / 2, th_half, ref_half, f_half)
+        k3 = F(y + h / 2 * k2, t + h / 2, th_half, ref_half, f_half)
+        k4 = F(y + h * k3, t + h, th_end, ref_end, f_end)
+        y_new = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        next_switch = carry.next_switch
+        if s.switching == "corrected":
+            x_new, modes, next_switch = loop.place_switches(t, h, y[: 4 * n], k1[: 4 * n], y_new[: 4 * n],
+                                                            k4[: 4 * n], modes, next_switch, th_end, c.p)
+            y_new = jnp.concatenate([x_new, y_new[4 * n :]])
+        k_new = k + 1
+        z_new = loop.controller.sample(k_new, h, y_new[:n], y_new[2 * n : 3 * n], z, c.p.sample_time)
+        modes = self.stage_modes(modes, t + h, y_new)
+        f_new, u_new = self.derivative(c, y_new, th_end, ref_end, f_end, modes, z_new)
+
+        # Verdicts as values: non-finite members stop accumulating; big ones keep integrating.
+        x_new = y_new[: 4 * n]
+        finite = jnp.all(jnp.isfinite(y_new), axis=0) & jnp.all(jnp.isfinite(u_new), axis=0)
+        x_norm = jnp.sqrt(jnp.sum(x_new * x_new, axis=0))
+        alive = (carry.flags & NONFINITE_BIT) == 0
+        take = alive & finite
+        in_window = (t + h) >= s.settle_time - 1e-9 * h
+        big = take & (x_norm > s.divergence_threshold)
+        flags = (carry.flags | jnp.where(alive & ~finite, NONFINITE_BIT, 0) | jnp.where(big, OVER_BIT, 0)
+                 | jnp.where(big & in_window, OVER_IN_WINDOW_BIT, 0))
+        acc = metrics.update(carry.acc, x_new[:n] - ref_end.qr, u_new, x_norm, in_window, take, c.p.plant.torque_limit)
+        new = Carry(
+            k=k_new, y=y_new, f=f_new, u=u_new, z=z_new, modes=modes, next_switch=next_switch,
+            phase=jnp.stack([s_end, c_end]), buf=None, acc=acc,
+            flags=flags, k_stop=jnp.where(alive & ~finite, k_new, carry.k_stop),
+        )
+        return new, delay.layout(x_new, f_new[: 4 * n])
+
+
+def status_of(flags: Int[Array, " B"]) -> Int[Array, " B"]:
+    """Status from a run's flags: non-finite after passing the threshold, or above it in the
+    settle window, is growth (diverged); non-finite below it is a numerical failure; a
+    transient that passed the threshold before the window and came back is ok."""
+    nonfinite = (flags & NONFINITE_BIT) != 0
+    over = (flags & OVER_BIT) != 0
+    grew = (nonfinite & over) | ((flags & OVER_IN_WINDOW_BIT) != 0)
+    return jnp.where(grew, Status.DIVERGED, jnp.where(nonfinite, Status.NONFINITE, Status.OK)).astype(jnp.int32)
+
+
+def reference_table(loop: ClosedLoop, rows: SimParams, k0, length: int, dt: float) -> RefSample:
+    """The reference sample at t_k + dt/2 and t_k + dt for steps k0 .. k0 + length - 1 and every
+    row of ``rows`` (leading axis R): fields (length, 2, n, R). Whole-chunk vectorised kernels
+    instead of nested derivatives inside every step."""
+    ks = (k0 + jnp.arange(length)).astype(rows.x0.dtype)
+    times = jnp.stack([(ks + 0.5) * dt, (ks + 1.0) * dt], axis=1)  # (length, 2)
+    one = lambda q, t: reference_sample(loop.plant, q.ref, q.plant.theta0, t)
+    table = jax.vmap(lambda t: jax.vmap(lambda q: one(q, t))(rows))  # over times, then rows
+    out = jax.vmap(table)(times)  # (length, 2, R, n)
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 2, -1), out)
+
+
+def reference_at_zero(loop: ClosedLoop, rows: SimParams) -> RefSample:
+    """The reference sample at t = 0 for every row: fields (n, R)."""
+    t0 = jnp.zeros((), rows.x0.dtype)
+    out = jax.vmap(lambda q: reference_sample(loop.plant, q.ref, q.plant.theta0, t0))(rows)
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), out)
