@@ -11,7 +11,9 @@ import pytest
 import fjtune  # noqa: F401  (enables float64)
 
 REPO = Path(__file__).resolve().parent.parent
-REFERENCE = REPO.parent / "shared" / "reference"
+# Compact copy of ../shared/reference (t and q1 every 5 ms, the measures of the full 1 ms grid),
+# committed with the tests: provenance and the script that made it in tests/data/README.md.
+REFERENCE = REPO / "tests" / "data"
 
 # The five cases: experiment name -> reference file stem.
 CASES = {
@@ -31,10 +33,22 @@ def compose(experiment: str, *overrides: str):
 
 
 def reference(stem: str):
-    if not (REFERENCE / f"{stem}.npz").exists():
-        pytest.skip(f"reference {stem} not available at {REFERENCE}")
-    data = dict(np.load(REFERENCE / f"{stem}.npz"))
-    data["metrics"] = json.loads((REFERENCE / "metrics.json").read_text())[stem]["metrics"]
+    """The compact reference of a case: ``t``, ``q1`` (every 5 ms) and ``metrics`` (full grid).
+
+    A missing or incomplete reference fails the test (it is part of the repository), never skips.
+    """
+    path, metrics = REFERENCE / f"{stem}.npz", REFERENCE / "metrics.json"
+    for p in (path, metrics):
+        if not p.exists():
+            pytest.fail(f"reference data missing: {p} (regenerate with tests/data/make_compact.py)")
+    with np.load(path) as f:
+        data = {k: f[k] for k in f.files}
+    if not {"t", "q1"} <= set(data) or data["t"].dtype != np.float64:
+        pytest.fail(f"reference data incomplete: {path} has {sorted(data)} (needs float64 t, q1)")
+    table = json.loads(metrics.read_text())
+    if stem not in table:
+        pytest.fail(f"reference data missing: no {stem!r} in {metrics}")
+    data["metrics"] = table[stem]["metrics"]
     return data
 
 

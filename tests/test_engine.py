@@ -1,4 +1,9 @@
-"""The closed loop against the high-accuracy references, and the batch semantics of the scan."""
+"""The closed loop against the high-accuracy references, and the batch semantics of the scan.
+
+The references are the compact copy in tests/data/ (q1 every 5 ms of the independent solution,
+the measures of its full 1 ms grid; see tests/data/README.md). Every tolerance is about 4x the
+figure measured with the engine of commit 481016f (float64 unless said), written beside it.
+"""
 
 import jax.numpy as jnp
 import numpy as np
@@ -20,42 +25,70 @@ def _run(experiment, *overrides, trajectories=True):
 
 
 def _max_q1_error(res, settings, ref):
-    """max |q1 - q1_ref| over the saved times, which are a subset of the reference's 1 ms grid."""
-    stride = int(round(settings.save_every / 1e-3))
-    q1 = res.trajectories["q1"][0]
-    rq1 = ref["q1"].reshape(len(ref["t"]), -1)[::stride][: len(q1)]
-    return np.abs(q1[: len(rq1)] - rq1).max()
+    """max |q1 - q1_ref| over joints and the times both the run saved and the reference holds.
+
+    The compact reference samples every 5 ms: a run saving every 1 ms is compared every 5 ms,
+    one saving every 4 ms (8 ms) every 20 ms (40 ms). Times are matched to the microsecond."""
+    q1 = np.asarray(res.trajectories["q1"][0])
+    t = getattr(res, "t", None)
+    t = np.arange(q1.shape[0]) * settings.save_every if t is None else np.asarray(t)
+    us = lambda x: np.rint(np.asarray(x, float) * 1e6).astype(np.int64)
+    common, i, j = np.intersect1d(us(t), us(ref["t"]), return_indices=True)
+    end = min(us(t)[-1], us(ref["t"])[-1])
+    assert len(common) >= 100 and common[0] == 0 and common[-1] == end, (len(common), common[-1:], end)
+    rq1 = ref["q1"].reshape(len(ref["t"]), -1)[j]
+    return np.abs(q1.reshape(len(t), -1)[i] - rq1).max()
+
+
+# Default dt = 1 ms over the full 20 s (targets: 1e-5 rad). Measured: max |q1 - q1_ref| at the
+# 5 ms samples (the full 1 ms grid gives the same to 3 digits, the blind and nominal runs too);
+# the measures relative to metrics.json (rms_e_10_20, ub_max_abs_e_10_20, max_abs_u).
+#  case:                 (q1 [rad], rms_error rel, ultimate_bound rel, peak_torque rel)
+TOLERANCES = {
+    "single_link":         (1e-7,   8e-8,   1.6e-7, 4e-7),   # measured 2.30e-8, 2.0e-8, 4.0e-8, 9.5e-8
+    "single_link_nominal": (2e-9,   4e-5,   2.5e-4, 4e-7),   # measured 4.34e-10, 1.1e-5, 6.3e-5, 9.7e-8
+    "single_link_fast":    (1e-7,   4e-8,   5e-9,   5e-8),   # measured 2.31e-8, 1.1e-8, 1.1e-9, 1.4e-8
+    "two_link":            (2.5e-8, 5e-8,   2.5e-8, 1e-8),   # measured 5.90e-9, 1.4e-8, 5.6e-9, 2.3e-9
+    "two_link_diff":       (3.5e-8, 1.2e-8, 1.8e-7, 1e-12),  # measured 8.83e-9, 3.0e-9, 4.5e-8, 0
+}
+# two_link_diff's peak torque is u(0) (both differences are 0 at t = 0): equal to rounding, so
+# 1e-12 is a rounding floor. single_link_nominal's measures are ~1e-10 rad yet agree to 1e-5.
 
 
 @pytest.mark.parametrize("experiment", list(CASES))
 def test_five_cases_match_reference(experiment):
-    """Default dt = 1 ms over the full 20 s: q1 within 1e-6 rad (target 1e-5), measures 0.5 %."""
     ref = reference(CASES[experiment])
     res, settings = _run(experiment)
     assert res.metrics["status"][0] == OK
-    assert _max_q1_error(res, settings, ref) < 1e-6
+    q1_tol, rms_rtol, ub_rtol, peak_rtol = TOLERANCES[experiment]
+    err = _max_q1_error(res, settings, ref)
     m = ref["metrics"]
-    if experiment != "single_link_nominal":  # there the error is ~1e-10: reference accuracy
-        np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=5e-3)
-        np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=5e-3)
-    np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=5e-3)
+    rel = lambda name, key: abs(float(res.metrics[name][0]) / m[key] - 1)
+    print(f"{experiment}: q1 {err:.3g} rad, rms_error {rel('rms_error', 'rms_e_10_20'):.2g}, ultimate_bound "
+          f"{rel('ultimate_bound', 'ub_max_abs_e_10_20'):.2g}, peak_torque {rel('peak_torque', 'max_abs_u'):.2g}")
+    assert err < q1_tol
+    np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=rms_rtol, atol=0)
+    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=ub_rtol, atol=0)
+    np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=peak_rtol, atol=0)
 
 
-def test_accurate_setting_reaches_1e7():
+def test_accurate_setting_dt_half_ms_matches_reference():
     ref = reference("E42")
     res, settings = _run("two_link", "sim.dt=0.0005", "sim.t_end=12")
-    assert _max_q1_error(res, settings, ref) < 1e-7
+    assert _max_q1_error(res, settings, ref) < 5e-9  # measured 1.14e-9
 
 
 def test_convergence_order_on_nominal_case():
     """Halving dt on the smooth nominal case: RK4's fourth order (slope of log error)."""
     ref = reference("E41_nominal")
     errs = []
-    for dt in (0.008, 0.004):
+    for dt in (0.008, 0.004):  # compared every 40 ms and 20 ms (common samples with the 5 ms grid)
         res, s = _run("single_link_nominal", f"sim.dt={dt}", f"sim.save_every={dt}", "sim.t_end=4")
         errs.append(_max_q1_error(res, s, ref))
     order = np.log2(errs[0] / errs[1])
-    assert 3.5 < order < 4.6, (errs, order)
+    print(f"errors {errs[0]:.3g}, {errs[1]:.3g}, order {order:.3f}")
+    assert errs[0] < 7e-6 and errs[1] < 4.5e-7, errs  # measured 1.75e-6, 1.12e-7
+    assert abs(order - 4) < 0.15, (errs, order)  # measured 3.971 (|order - 4| = 0.029)
 
 
 def test_switch_placement_beats_blind_stepping():
@@ -64,7 +97,8 @@ def test_switch_placement_beats_blind_stepping():
     for mode in ("blind", "corrected"):  # full 20 s: "corrected" reuses the five cases' program
         res, s = _run("single_link", f"sim.switching={mode}")
         e[mode] = _max_q1_error(res, s, ref)
-    assert e["corrected"] < e["blind"] / 20, e
+    print(e)
+    assert e["blind"] / e["corrected"] > 250, e  # measured 2.20e-5 / 2.30e-8 = 956
 
 
 # Batch semantics, all on one program shape family: two_link, 2 s, delays up to 2 s.
@@ -94,8 +128,9 @@ def _batch_and_singles(variations):
 
 
 def _assert_same(a, b):
+    # measured: 0 (per-member delays), at most 4.4e-15 (with a diverging member): rounding
     for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "status"):
-        np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(a[k], b[k], rtol=2e-14, atol=0)
 
 
 def test_batch_equals_loop_of_single_runs_with_per_member_delays():
@@ -125,19 +160,21 @@ def test_delay_off_the_grid_matches_finer_grid():
     off = ("plant.tau1=1.0005", "plant.tau2=0.9995", "sim.tau_max=2", SHORT)
     coarse, _ = _run("two_link", *off)
     fine, _ = _run("two_link", *off, "sim.dt=0.0005", "sim.save_every=0.001")
-    assert np.abs(coarse.trajectories["q1"] - fine.trajectories["q1"]).max() < 1e-8
+    assert np.abs(coarse.trajectories["q1"] - fine.trajectories["q1"]).max() < 1e-8  # measured 2.57e-9
     # and the half-step shift of the delays is resolved: on-grid delays give a different run
     on, _ = _run("two_link", "plant.tau1=1.0", "plant.tau2=1.0", "sim.tau_max=2", SHORT)
-    assert np.abs(coarse.trajectories["q1"] - on.trajectories["q1"]).max() > 1e-7
+    assert np.abs(coarse.trajectories["q1"] - on.trajectories["q1"]).max() > 7e-7  # measured 2.82e-6
 
 
 def test_float32_is_safe_for_the_measures():
-    """float32 (sim.precision=float32) stays within the 1e-5 rad target and 0.5 % on the measures."""
+    """float32 (sim.precision=float32): within the 1e-5 rad target, measured 1.00e-6 rad."""
     ref = reference("E42")
     robot, controller, params, settings = build(compose("two_link"))
     res = simulate(robot, broadcast(params, 1), controller=controller, settings=settings,
                    trajectories=True, dtype=jnp.float32)
     assert res.trajectories["q1"].dtype == np.float32
-    assert _max_q1_error(res, settings, ref) < 1e-5
-    np.testing.assert_allclose(res.metrics["rms_error"][0], ref["metrics"]["rms_e_10_20"], rtol=5e-3)
-    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], ref["metrics"]["ub_max_abs_e_10_20"], rtol=5e-3)
+    assert _max_q1_error(res, settings, ref) < 4e-6  # measured 1.00e-6
+    m = ref["metrics"]  # measured rel: 1.1e-6, 5.6e-6, 3.9e-6
+    np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=5e-6, atol=0)
+    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=2.2e-5, atol=0)
+    np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=1.6e-5, atol=0)

@@ -1,4 +1,4 @@
-"""The report: theory columns against certify, the theory figures' artists, the CLI without an
+"""The report: theory columns against certify (a regression pin), the theory figures' artists, the CLI without an
 experiment, and a tiny report whose README links only images that exist.
 
 The theory runs at check.time_grid=256 and the simulations over 0.2 s in chunks of 8 (the
@@ -30,7 +30,9 @@ def cfg():
     return compose_jobs("sweep", ["+experiment=single_link", FAST_THEORY])[0][0]
 
 
-def test_theory_columns_match_certify(cfg):
+def test_regression_pin_theory_columns_match_certify(cfg):
+    """theory_columns against certify, which it wraps (a pin); the independent part: k4 < 2 k3
+    breaks F12's closed-form necessary condition, so that member cannot be certified."""
     paper = np.array([getattr(cfg.gains, g) for g in GAIN_NAMES])
     broken = paper.copy()
     broken[GAIN_NAMES.index("k4")] = 1.0  # k4 > 2 k3 is necessary: this breaks it

@@ -1,8 +1,11 @@
 """Theorem 3.1 check (fjtune.theory): bounds, chain, k02 interval, certification, bad input.
 
-Independent sources: the spec's quoted Example 4.1 numbers (shared/spec/theorem31.md), the
-spec's formulas re-evaluated here in plain NumPy from the model's equations (not fjtune's),
-numpy.roots for the k02 quadratic, and closed-form F12 values worked by hand.
+Independent sources: the spec's formulas (shared/spec/theorem31.md) re-evaluated here in plain
+NumPy from Example 4.1's closed forms (shared/spec/model.md; F0 and its derivatives worked by
+hand, not fjtune's autodiff), brute force on grids of their own, checked in turn against the
+spec's quoted numbers; numpy.roots for the k02 quadratic; closed-form F12 values worked by hand.
+Tests named ``regression_pin`` compare fjtune with itself (values it produced or a wrapper with
+what it wraps): they catch changes, not errors.
 """
 import json
 import math
@@ -18,7 +21,8 @@ from fjtune.theory import (CONSTANT_NAMES, HBounds, bounds_from_config, certify,
 from fjtune.theory.run import run, validate
 
 PAPER_GAINS = np.array([2.0, 10.0, 20.0, 40.0, 60.0, 80.0])  # Example 4.1
-# A certified point of Example 4.1 (printed deltas), found by check.mode=min_gains_joint (seed 0).
+# A certified point of Example 4.1 (printed deltas), found by check.mode=min_gains_joint (seed 0):
+# fjtune's own output, so "it is certified" is a regression pin; the hand chain below checks it.
 CERTIFIED_GAINS = np.array([5.14816, 57.7425, 264.927, 660.357, 756141.0, 713695.0])
 CERTIFIED_CONSTANTS = np.array([
     200.384, 6.74676e-08, 37.2241, 6095.46, 44.1661, 0.000690226, 837.191, 124.776, 0.000205517,
@@ -43,7 +47,14 @@ def constants_of(cfg) -> np.ndarray:
     return np.array([getattr(cfg.check.constants, n) for n in CONSTANT_NAMES])
 
 
-# ---- level P: Example 4.1 against the spec's quoted numbers -----------------------------------
+# Hand evaluations of the same formulas on the same samples agree with fjtune to rounding: at most
+# 7.1e-15 relative (eps0 at the certified point; O 2.2e-16, Q 3.9e-15, mu 2.2e-16, F12 and the
+# two-link eigenvalue bounds 0 to 3.3e-16). A 4x margin over that would be a few ulp, which any
+# reordering of a sum breaks; 1e-13 is a rounding floor that still catches any wrong term.
+FORMULA_RTOL = 1e-13
+
+
+# ---- level P: Example 4.1 by brute force from the model's closed forms --------------------------
 
 SPEC_41 = dict(lambda_m=0.8, lambda_M=1.2, lambda_Mdot=0.4, lambda_K=105, lambda_K0inv=0.01,
                lambda_Jinv=1.25, lambda_dJB=0.3164, epsK=0.05, epsJ=0.25, eps1=0.9905, eps2=0.6484,
@@ -51,20 +62,70 @@ SPEC_41 = dict(lambda_m=0.8, lambda_M=1.2, lambda_Mdot=0.4, lambda_K=105, lambda
                K0inv_F0d_max=1.09, K0inv_F0dd_max=1.044)
 
 
-def test_example41_plant_and_reference_bounds_match_the_spec(single_link):
+def example41(t: np.ndarray) -> dict[str, np.ndarray]:
+    """Example 4.1 (model.md) at times t, qr = sin t, in closed form: the perturbed plant, F0 of
+    eq. (10) with F0', F0'' differentiated by hand, and the spec's level-P integrands."""
+    s, c = np.sin(t), np.cos(t)
+    M, Md = 1 + 0.2 * np.sin(2 * t), 0.4 * np.cos(2 * t)
+    dmgl, dK = np.sin(t / 2), 5 * np.cos(t / 2)
+    dJ, dB = 0.2 * np.sin(t / 5), 0.1 * np.cos(t / 10)
+    J, B = 1 + dJ, 0.9 + dB
+    F0 = -s + 10 * np.sin(s) + 100 * s  # M0 qr'' + mgl0 sin qr + K0 qr
+    F0d = 99 * c + 10 * np.cos(s) * c
+    F0dd = -99 * s - 10 * np.sin(s) * c**2 - 10 * np.cos(s) * s
+    dFd = (M - 1) * (-s) + dmgl * np.sin(s)  # perturbed minus nominal M qr'' + mgl sin qr
+    return dict(
+        M=M, Md=Md, mgl=10 + dmgl, K=100 + dK, dK=dK, J=J, dJ=dJ, B=B, dB=dB, qr=s, qr_d=c,
+        F0=F0, F0d=F0d, F0dd=F0dd,
+        eps1=-dFd - dK * s + dK * F0 / 100,  # -dFd - dK qr + dK K0^-1 F0
+        eps2=-(dB / J) * F0d / 100 + (dK / J) * (s - F0 / 100) - (dJ / J) * F0dd / 100,  # Delta F4
+    )
+
+
+def example41_sups(t: np.ndarray) -> dict[str, float]:
+    """Level P and r of theorem31.md §1 as plain maxima over the samples t."""
+    f = example41(t)
+    sup = lambda v: float(np.abs(v).max())
+    return dict(
+        lambda_m=float(f["M"].min()), lambda_M=sup(f["M"]), lambda_Mdot=sup(f["Md"]),
+        lambda_K=sup(f["K"]), lambda_K0inv=1 / 100, lambda_Jinv=sup(1 / f["J"]),
+        lambda_dJB=sup(f["B"] / f["J"] - 0.9 / 1.0), epsK=sup(f["dK"] / 100), epsJ=sup(f["dJ"] / f["J"]),
+        eps1=sup(f["eps1"]), eps2=sup(f["eps2"]), eps3=sup(f["dK"] / f["J"]), eps7=sup(f["dB"] / f["J"]),
+        qr_max=sup(f["qr"]), qr_d_max=sup(f["qr_d"]), K0inv_F0_max=sup(f["F0"] / 100),
+        K0inv_F0d_max=sup(f["F0d"] / 100), K0inv_F0dd_max=sup(f["F0dd"] / 100),
+    )
+
+
+# Brute force: 400,001 points on the closed common period [0, 20 pi] (spacing 1.6e-4; it agrees
+# with 2,000,001 points to 2e-9). fjtune samples 4096 points of the period, so its sups lie below
+# the true ones by its grid's sampling error: measured at most 1.2e-5 relative (eps2; eps3 5.9e-6,
+# eps1 1.7e-6, eps7 4.4e-7, lambda_dJB 1.7e-7, the rest 0 or 2e-16).
+BRUTE_POINTS = 400_001
+PLANT_RTOL = 5e-5  # measured 1.2e-5
+
+
+def test_example41_plant_and_reference_bounds_match_a_brute_force_evaluation(single_link):
     _, b = single_link
     got = b.named()
+    brute = example41_sups(np.linspace(0.0, 20 * np.pi, BRUTE_POINTS))
+    assert set(brute) == set(SPEC_41) <= set(got)
     for name, quoted in SPEC_41.items():
-        digits = len(str(quoted).replace(".", "").lstrip("0"))  # the spec's rounding
-        assert got[name] == pytest.approx(quoted, rel=0.6 * 10 ** (1 - digits)), name
-    assert [float(b.initial[f"c{i}"]) for i in range(1, 9)] == pytest.approx([0.5, 1, 0, 0, 0, 0, 0, 1.09])
+        # the brute force implements the spec: it rounds to each quoted number's last digit
+        decimals = len(str(quoted).partition(".")[2])
+        assert abs(brute[name] - quoted) <= 0.5 * 10.0**-decimals * (1 + 1e-9), (name, brute[name], quoted)
+        assert got[name] == pytest.approx(brute[name], rel=PLANT_RTOL, abs=0), name
+        assert got[name] <= brute[name] * (1 + 1e-8), name  # a sup on a subgrid: not above the sup
+    # level I by hand: q1(0) - qr(0) = 0.5, q1'(0) - qr'(0) = -1, c8 = |eta20 - F0'(0)/100| = 109/100
+    assert [float(b.initial[f"c{i}"]) for i in range(1, 9)] == pytest.approx(
+        [0.5, 1, 0, 0, 0, 0, 0, 1.09], rel=FORMULA_RTOL, abs=1e-15)  # measured 0
 
 
 # ---- level O: the chain against a hand evaluation of the spec's formulas ----------------------
 
 
-def hand_O(k, c, delta_mode: str, T: int) -> np.ndarray:
-    """O1..O6 of spec §1 for Example 4.1, from the model's formulas in plain NumPy."""
+def hand_chain(k, c, delta_mode: str, T: int) -> dict:
+    """Levels V to (46) of spec §1 for Example 4.1, from the model's formulas in plain NumPy:
+    O1..O6, the Q diagonal, lambda_q, eps0, epsd and mu (NaN unless every Q entry is > 0)."""
     k1, k2, k01, k3, k4, k02 = k
     al1, al5, be2, be3, be4, be6 = c[:6]
     a = dict(zip(range(1, 16), c[6:21]))
@@ -107,7 +168,27 @@ def hand_O(k, c, delta_mode: str, T: int) -> np.ndarray:
           + (al3 + al5 * eps6) ** 2 / (4 * a[11]) + al5 * ldJB
           + (al4 * k02 + al4 * k3 + al5 * epsJ * k4 + al5 * eps7) ** 2 / (4 * a[12])
           + al5**2 * a[15] + al5**2 * lJi**2 / (4 * rho**2) + (1 / al2 + 1 / al6) * al5**2 * lJi**2 + d31)
-    return np.array([O1, O2, O3, O4, O5, O6])
+    O = np.array([O1, O2, O3, O4, O5, O6])
+    # (45), (46): Q, eps0 (with the sups over t of d10, d20, d30, F10), epsd over R (F9), mu
+    f = example41(t)
+    x4m = r5 + r4 + np.abs(f["F0d"]).max() / 100 + k3 * r3
+    d10 = be2 * ((b11**2 + b21**2) * f1 * (f["qr"] ** 2).max() + (b12**2 + b22**2) * (f["qr_d"] ** 2).max())
+    d20 = be6 * b23**2 * (np.abs(f["F0"]).max() / 100) ** 2 * f23
+    d30 = be6 * b24**2 * (np.abs(f["F0d"]).max() / 100) ** 2 * f23
+    eps1, eps2 = np.abs(f["eps1"]).max(), np.abs(f["eps2"]).max()
+    eps0 = eps1**2 / (4 * a[13]) + eps1**2 / (4 * a[14]) + eps2**2 / (4 * a[15]) + d10 + d20 + d30
+    # |d1| <= 0.5|q1'| + 0.2 + 1, |d2| <= 0.5|q1'| + 0.5|q2'| + 0.25 + 0.5 (model.md)
+    epsd = max(0.5 * x2m + 1.2, 0.5 * x2m + 0.5 * x4m + 0.75)
+    coef = np.array([al1, 1 - epsK, lm, al3, al4, al5])
+    Q = coef * np.asarray(k, float) - O
+    lam_q = Q.min()
+    mu = np.sqrt((eps0 + 2 * rho**2 * epsd**2) / lam_q) if lam_q > 0 else np.nan
+    return dict(O=O, coef=coef, Q=Q, ratios=coef * np.asarray(k, float) / O, lambda_q=lam_q,
+                eps0=eps0, eps_d=epsd, mu=mu)
+
+
+def hand_O(k, c, delta_mode: str, T: int) -> np.ndarray:
+    return hand_chain(k, c, delta_mode, T)["O"]
 
 
 @pytest.mark.parametrize("delta_mode", ["printed", "tight"])
@@ -116,7 +197,7 @@ def test_O1_to_O6_match_a_hand_evaluation(single_link, delta_mode):
     for k, c in ((PAPER_GAINS, constants_of(cfg)), (CERTIFIED_GAINS, CERTIFIED_CONSTANTS)):
         out = evaluate(b, jnp.asarray(k), jnp.asarray(c), delta_mode=delta_mode)
         expected = hand_O(k, c, delta_mode, cfg.check.time_grid)
-        np.testing.assert_allclose(np.asarray(out["O"]), expected, rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(out["O"]), expected, rtol=FORMULA_RTOL)  # measured 2.2e-16
 
 
 # ---- F1: the k02 interval ----------------------------------------------------------------------
@@ -127,7 +208,10 @@ def test_k02_interval_is_the_quadratics_roots():
     lo, hi = np.asarray(k02_interval(al4, al5, a12, cc, rest))
     # alpha5 k - rest - (alpha4 k + cc)^2 / (4 a12) = 0
     roots = np.sort(np.roots([-al4**2 / (4 * a12), al5 - al4 * cc / (2 * a12), -rest - cc**2 / (4 * a12)]))
-    np.testing.assert_allclose([lo, hi], roots, rtol=1e-10)
+    # np.roots agrees with a 50-digit evaluation to 2.2e-16; fjtune's (B - s)/2A loses digits to
+    # cancellation on the lower root when the interval is this wide: measured 1.7e-11 (upper 2e-16)
+    np.testing.assert_allclose(lo, roots[0], rtol=6e-11)
+    np.testing.assert_allclose(hi, roots[1], rtol=FORMULA_RTOL)
     slack = lambda k: al5 * k - rest - (al4 * k + cc) ** 2 / (4 * a12)
     assert slack(0.5 * (lo + hi)) > 0 > max(slack(0.9 * lo), slack(1.1 * hi))
     # empty unless a12 alpha5^2/alpha4^2 - alpha5 cc/alpha4 > O6_rest (spec F1)
@@ -139,24 +223,50 @@ def test_k02_interval_is_the_quadratics_roots():
 # ---- certification -------------------------------------------------------------------------------
 
 
-def test_a_certified_gain_vector_has_positive_lambda_q_and_finite_mu(single_link):
+def test_regression_pin_certified_point_of_min_gains_joint(single_link):
+    """fjtune against itself: the point min_gains_joint found stays certified, lambda_q is Q's
+    minimum, certify (batched) agrees with evaluate. The hand check is the next test."""
     _, b = single_link
     out = evaluate(b, jnp.asarray(CERTIFIED_GAINS), jnp.asarray(CERTIFIED_CONSTANTS))
     assert bool(out["certified"])
     Q = np.asarray(out["Q"])
-    assert float(out["lambda_q"]) == pytest.approx(Q.min()) and Q.min() > 0
+    assert float(out["lambda_q"]) == Q.min() and Q.min() > 0
     assert np.all(np.asarray(out["ratios"]) > 1)
     assert np.isfinite(float(out["mu"])) and float(out["mu"]) > 0
     lo, hi = np.asarray(out["k02_interval"])
     assert lo < CERTIFIED_GAINS[5] < hi
     assert np.all(np.asarray(out["necessary_actual"]) > np.asarray(out["necessary_required"]))
-    # the batched entry point agrees, and 5 % less k2 breaks certification (upper end: F12 says
-    # nothing is upward closed, so only the lower side is checked here)
     batch = jnp.asarray([CERTIFIED_GAINS, CERTIFIED_GAINS * np.array([1, 0.95, 1, 1, 1, 1])])
     res = certify(b, batch, jnp.asarray(CERTIFIED_CONSTANTS))
     assert np.asarray(res["certified"]).tolist() == [True, False]
-    assert float(res["mu"][0]) == pytest.approx(float(out["mu"]))
+    assert float(res["mu"][0]) == pytest.approx(float(out["mu"]), rel=FORMULA_RTOL)  # measured 0
     assert np.isnan(float(res["mu"][1]))
+
+
+@pytest.mark.parametrize("delta_mode", ["printed", "tight"])
+def test_certification_lambda_q_eps0_and_mu_match_a_hand_evaluation(single_link, delta_mode):
+    """(45)-(46) by hand (hand_chain): Q, lambda_q, eps0, epsd, mu and the verdict, at the
+    certified point, at 5 % less k2 (F12: not upward closed, and here not downward either) and
+    at the paper's gains."""
+    cfg, b = single_link
+    points = [(CERTIFIED_GAINS, CERTIFIED_CONSTANTS, True),
+              (CERTIFIED_GAINS * np.array([1, 0.95, 1, 1, 1, 1]), CERTIFIED_CONSTANTS, False),
+              (PAPER_GAINS, constants_of(cfg), False)]
+    for k, c, certified in points:
+        hand = hand_chain(k, c, delta_mode, cfg.check.time_grid)
+        out = {n: np.asarray(v) for n, v in evaluate(b, jnp.asarray(k), jnp.asarray(c), delta_mode=delta_mode).items()}
+        assert bool(hand["Q"].min() > 0) is certified and min(k[0], k[1], k[3], k[1] * k[3]) > 1
+        assert bool(out["certified"]) is certified
+        # measured: Q 3.9e-15, lambda_q 4.4e-16, eps0 7.1e-15, epsd 0, mu 2.2e-16 (both modes)
+        np.testing.assert_allclose(out["Q"], hand["Q"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out["lambda_q"], hand["lambda_q"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out["eps0"], hand["eps0"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out["eps_d"], hand["eps_d"], rtol=FORMULA_RTOL)
+        if certified:
+            assert 0 < hand["mu"] < np.inf
+            np.testing.assert_allclose(out["mu"], hand["mu"], rtol=FORMULA_RTOL)
+        else:
+            assert np.isnan(hand["mu"]) and np.isnan(out["mu"])
 
 
 def test_paper_gains_break_the_closed_form_necessary_conditions(single_link, tmp_path):
@@ -164,10 +274,12 @@ def test_paper_gains_break_the_closed_form_necessary_conditions(single_link, tmp
     out = evaluate(b, jnp.asarray(PAPER_GAINS), jnp.asarray(constants_of(cfg)))
     # F12 by hand: (1.2*2 + 105/2 + 0.4/2)/0.95, 1.05*10/0.8, 2*40, 4 sin(1) 1.25 * 10*40
     hand = [(1.2 * 2 + 105 / 2 + 0.2) / 0.95, 1.05 * 10 / 0.8, 80.0, 4 * math.sin(1) * 1.25 * 400]
-    np.testing.assert_allclose(np.asarray(out["necessary_required"]), hand, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(out["necessary_required"]), hand, rtol=FORMULA_RTOL)  # measured 0
     rep = run(cfg, tmp_path)
     assert not rep["certified"] and rep["mu"] is None
-    assert [n["holds"] for n in rep["necessary"]] == [False, True, False, False]
+    holds = [bool(a > r) for a, r in zip(PAPER_GAINS[[1, 2, 4, 5]], hand)]  # k2, k01, k4, k02
+    assert holds == [False, True, False, False]
+    assert [n["holds"] for n in rep["necessary"]] == holds
     assert len(rep["necessary_failing"]) == 3
     saved = json.loads((tmp_path / "check.json").read_text())
     assert saved["bounds"]["lambda_dJB"] == pytest.approx(0.3164, abs=5e-5)
@@ -176,12 +288,14 @@ def test_paper_gains_break_the_closed_form_necessary_conditions(single_link, tmp
 
 
 def test_sequential_procedure_meets_every_condition_at_the_margin(single_link):
-    _, b = single_link
+    cfg, b = single_link
     k = sequential_gains(b, jnp.asarray(CERTIFIED_CONSTANTS), margin=0.02, delta_mode="printed",
                          verbatim=False)
-    out = evaluate(b, k, jnp.asarray(CERTIFIED_CONSTANTS))
-    np.testing.assert_allclose(np.asarray(out["ratios"]), 1.02, rtol=1e-6)
-    assert bool(out["certified"])
+    # the ratios by hand (not by fjtune's evaluate, which sequential_gains itself iterates on)
+    hand = hand_chain(np.asarray(k), CERTIFIED_CONSTANTS, "printed", cfg.check.time_grid)
+    np.testing.assert_allclose(hand["ratios"], 1.02, rtol=FORMULA_RTOL)  # measured 2.2e-16
+    assert hand["Q"].min() > 0 and min(k[0], k[1], k[3]) > 1
+    assert bool(evaluate(b, k, jnp.asarray(CERTIFIED_CONSTANTS))["certified"])
 
 
 # ---- n = 2: induced 2-norms ---------------------------------------------------------------------
@@ -195,10 +309,11 @@ def test_two_link_inertia_bounds_are_eigenvalue_extremes():
     m1, m2 = 2 + 0.1 * np.sin(t), 5 + 0.1 * np.sin(t)
     c12 = np.cos(q)
     mid, rad = (m1 + 2 * m2) / 2, np.sqrt(((m1 + m2 - m2) / 2) ** 2 + (m2 * c12) ** 2)
-    assert got["lambda_m"] == pytest.approx((mid - rad).min(), rel=1e-9)
-    assert got["lambda_M"] == pytest.approx((mid + rad).max(), rel=1e-9)
-    assert got["lambda_K"] == pytest.approx(102.0) and got["lambda_Jinv"] == pytest.approx(1 / 0.9)
-    assert got["epsK"] == pytest.approx(0.02) and got["epsJ"] == pytest.approx(0.1 / 0.9)
+    exact = lambda v: pytest.approx(v, rel=FORMULA_RTOL, abs=0)  # measured 0 to 3.3e-16
+    assert got["lambda_m"] == exact((mid - rad).min())
+    assert got["lambda_M"] == exact((mid + rad).max())
+    assert got["lambda_K"] == exact(102.0) and got["lambda_Jinv"] == exact(1 / 0.9)
+    assert got["epsK"] == exact(0.02) and got["epsJ"] == exact(0.1 / 0.9)
 
 
 # ---- bad input ---------------------------------------------------------------------------------
