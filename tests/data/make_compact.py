@@ -63,16 +63,19 @@ def main(argv=None) -> int:
         data = compact(src, stem)
         out = HERE / f"{stem}.npz"
         if args.check:
-            with np.load(out) as have:
-                same = set(have.files) == set(KEYS) and all(
-                    have[k].dtype == np.float64 and np.array_equal(have[k], data[k]) for k in KEYS)
+            same = out.exists()
+            if same:
+                with np.load(out) as have:
+                    same = set(have.files) == set(KEYS) and all(
+                        have[k].dtype == np.float64 and np.array_equal(have[k], data[k]) for k in KEYS)
             bad += [] if same else [out.name]
         else:
             np.savez_compressed(out, **data)
         for k in KEYS:
             print(f"  {stem + '.npz':16s} {k:3s} {str(data[k].shape):11s} sha256 {array_sha256(data[k])}")
     if args.check:
-        if (HERE / "metrics.json").read_bytes() != (src / "metrics.json").read_bytes():
+        mine = HERE / "metrics.json"
+        if not mine.exists() or mine.read_bytes() != (src / "metrics.json").read_bytes():
             bad.append("metrics.json")
         print("differs: " + ", ".join(bad) if bad else "the committed copy matches the source")
         return 1 if bad else 0
