@@ -1,4 +1,5 @@
-"""Atomic writes: a file appears whole or not at all (write to a temporary, then rename)."""
+"""Files out: atomic writes (a file appears whole or not at all: write to a temporary, then
+rename), and the check that a directory can be written before anything runs."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from .errors import FjtuneError
 
 
 def _atomic(path: Path, write) -> Path:
@@ -60,3 +63,13 @@ def save_figure(fig, path, **kw) -> Path:
     out = _atomic(path, lambda f: fig.savefig(f, format=fmt, **kw))
     plt.close(fig)
     return out
+
+
+def check_writable(path, key: str) -> None:
+    """FjtuneError (naming the config ``key``) unless ``path`` is, or could be made, a writable
+    directory: its nearest existing ancestor is a directory we may write (nothing is created)."""
+    p = Path(path).resolve()
+    while not p.exists():
+        p = p.parent
+    if not (p.is_dir() and os.access(p, os.W_OK | os.X_OK)):
+        raise FjtuneError(key, str(path), f"not writable ({p} is not a writable directory)")

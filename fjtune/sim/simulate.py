@@ -16,7 +16,9 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
+from ..runtime import float64_scope
 from . import shard
+from .configured import Problem
 from .integrate import ClosedLoop, run_batch, time_signatures
 from .problem import SimParams, SimSettings, batch_size, padded_chunks
 
@@ -43,22 +45,45 @@ def chunk_size_for(robot: Robot, settings: SimSettings, save: bool, budget_mb: f
 
 
 def simulate(
-    robot: Robot,
-    params: SimParams,
+    problem_or_robot: Problem | Robot,
+    params: SimParams | None = None,
     *,
-    controller: str = "observer",
-    settings: SimSettings = SimSettings(),
+    controller: str | None = None,
+    settings: SimSettings | None = None,
     trajectories: bool = False,
     chunk_size: int | None = None,
     memory_budget_mb: float = 2048.0,
-    dtype=jnp.float64,
+    dtype=None,
     progress: bool = False,
 ) -> SimResult:
     """Simulate every member of ``params`` (leaves with a leading batch axis).
 
+    The first argument is a :class:`~fjtune.sim.configured.Problem` (``fjtune.load``): its
+    robot, controller, settings and precision are used, and ``params`` defaults to its member
+    as a batch of one; or a robot, with ``params`` (controller "observer", default settings and
+    float64 unless given). Explicit keywords override the problem's. float64 is computed in
+    float64 even where x64 is off (:func:`fjtune.runtime.float64_scope`); the arrays returned
+    are numpy.
+
     Returns per-member metrics ``rms_error, ultimate_bound, peak_torque, rms_torque, status,
     t_final`` and, with ``trajectories=True``, the states every ``settings.save_every``.
     """
+    if isinstance(problem_or_robot, Problem):
+        pr = problem_or_robot
+        robot, params = pr.robot, pr.batch(1) if params is None else params
+        controller, settings = controller or pr.controller, settings or pr.settings
+        dtype = pr.dtype if dtype is None else dtype
+    else:
+        robot = problem_or_robot
+        if params is None:
+            raise FjtuneError("params", None, "required when the first argument is a robot (or pass a fjtune.Problem)")
+        controller, settings = controller or "observer", settings or SimSettings()
+        dtype = jnp.float64 if dtype is None else dtype
+    if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
+        with float64_scope(dtype):
+            return simulate(robot, params, controller=controller, settings=settings, trajectories=trajectories,
+                            chunk_size=chunk_size, memory_budget_mb=memory_budget_mb, dtype=dtype,
+                            progress=progress)
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     loop = ClosedLoop(robot.plant, CONTROLLERS[controller], settings)

@@ -4,8 +4,11 @@ Only per-member numbers can be swept (changing them never recompiles); keys that
 settings (``sim.dt``, ``sim.t_end``, ...) or structure (``plant.robot``) cannot.
 
 ``gains.scale`` multiplies all six gains and is applied after the single-gain axes, so a spec
-with both ``gains.k2`` and ``gains.scale`` sweeps k2 / k1 (the ratio) and the overall scale; the
-sample table records the gains actually simulated.
+with both ``gains.k2`` and ``gains.scale`` sweeps k2 / k1 (the ratio) and the overall scale. The
+experiment's member already has the config's ``gains.scale`` in its gains, so the axis multiplies
+on top of it (the factor simulated is gains.scale times the axis value), and a single-gain axis
+sets that config key, so the gain simulated is the axis value times gains.scale (see
+:func:`fjtune.study.samples.sample_params`); the sample table records the gains simulated.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ SETTERS: dict[str, Setter] = {
     "controller.sample_time": lambda p, v: p.replace(sample_time=v),
 }
 KEYS = tuple(SETTERS)
+SINGLE_GAINS = tuple(f"gains.{g}" for g in GAIN_NAMES)
 
 
 def set_axes(params: SimParams, values: dict[str, Float[Array, " B"]]) -> SimParams:
@@ -59,8 +63,6 @@ def set_axes(params: SimParams, values: dict[str, Float[Array, " B"]]) -> SimPar
 def with_value(cfg: Config, key: str, value: float) -> Config:
     """The config with one swept key set (to range-check a value with fjtune.config.validate)."""
     section, name = key.split(".")
-    if key == "gains.scale":
-        g = cfg.gains
-        return dataclasses.replace(cfg, gains=dataclasses.replace(
-            g, **{k: getattr(g, k) * value for k in GAIN_NAMES}))
+    if key == "gains.scale":  # on top of the config's own scale
+        value = cfg.gains.scale * value
     return dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **{name: value})})

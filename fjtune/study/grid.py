@@ -14,9 +14,9 @@ import itertools
 import numpy as np
 from jaxtyping import Float, Int
 
+from ..config.schema import AxisConfig, SweepConfig
 from ..errors import FjtuneError
 from .axes import KEYS
-from .config import AxisConfig, SweepConfig
 
 
 @dataclasses.dataclass(frozen=True)

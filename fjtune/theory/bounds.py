@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..config import Config, problem_from
 from ..errors import FjtuneError
 from ..model.plant import Plant
 from ..model.reference import feedforward, reference_sample, time_derivatives
@@ -440,12 +441,11 @@ def eps6(b: Bounds, k3) -> Scalar:
 # ---- from a config --------------------------------------------------------------------------------
 
 
-def bounds_from_config(cfg) -> Bounds:
-    """:class:`Bounds` of a validated :class:`fjtune.config.Config` (what sweeps call once)."""
-    from ..config import build
-
-    robot, _, params, _ = build(cfg)
+def bounds_from_config(cfg: Config) -> Bounds:
+    """:class:`Bounds` of a validated config (what sweeps call once): of its member's plant
+    (``montecarlo.draw``'s, when it names one), with its delays as tau_bar unless ``check.tau_bar``."""
+    problem = problem_from(cfg)
     c = cfg.check
-    tau = c.tau_bar if c.tau_bar is not None else (cfg.plant.tau1, cfg.plant.tau2)
-    return compute_bounds(robot, params, tau, time_points=c.time_grid, horizon=c.horizon,
+    tau = c.tau_bar if c.tau_bar is not None else np.asarray(problem.params.plant.tau)
+    return compute_bounds(problem.robot, problem.params, tau, time_points=c.time_grid, horizon=c.horizon,
                           q_points=c.q_grid)

@@ -15,6 +15,8 @@ from jaxtyping import Array, Float
 
 from .bounds import Bounds, b_constants, eps6, eps45, eps_d, radii, region_constants, state_ranges
 
+DELTA_MODES = ("printed", "tight")  # (40)-(42) as printed, or with the dropped gain factors kept
+
 Scalar = Float[Array, ""]
 
 CONSTANT_NAMES = ("alpha1", "alpha5", "beta2", "beta3", "beta4", "beta6",

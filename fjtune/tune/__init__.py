@@ -3,7 +3,8 @@
 ``tune(robot, train, settings=..., config=TuneConfig(...))`` descends the objective of
 :mod:`.objective` over the training batch ``train`` with gradients from the forward
 sensitivities of :mod:`.sensitivity`, in the log-gain box of :mod:`.space`, with the optax loop
-of :mod:`.loop`. ``python -m fjtune tune`` (:mod:`.run`) adds the held-out evaluation.
+of :mod:`.loop`. ``python -m fjtune tune`` (``fjtune.verbs.tune``) adds the held-out evaluation
+(:mod:`.evaluation`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import dataclasses
 import numpy as np
 from jaxtyping import Float
 
+from ..config.schema import TuneConfig
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
@@ -20,7 +22,6 @@ from ..sim.integrate import ClosedLoop
 from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
-from .config import TuneConfig
 from .loop import Descent, descend, optimizer
 from .objective import Objective, objective_from
 from .sensitivity import Sensitivity, sensitivity_fn

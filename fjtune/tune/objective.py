@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from ..config.schema import TuneConfig
 from ..errors import FjtuneError
-from .config import TuneConfig
 
 ERRORS = ("rms", "ise")
 

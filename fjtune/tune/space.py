@@ -14,9 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..config.schema import TuneConfig
 from ..errors import FjtuneError
 from ..sim.problem import GAIN_NAMES
-from .config import TuneConfig
 
 
 @dataclasses.dataclass(frozen=True)

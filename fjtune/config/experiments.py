@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-EXPERIMENT_DIR = Path(__file__).resolve().parent.parent / "conf" / "experiment"
+EXPERIMENT_DIR = Path(__file__).resolve().parents[2] / "conf" / "experiment"
 
 
 def names() -> list[str]:

@@ -1,0 +1,22 @@
+"""The config layer: the structured schema, its validation, its translation into numerics, and
+composing it from ``conf/`` (``load``, ``compose``) as the command line does.
+
+- :mod:`.schema`: every section's dataclass (it imports no other part of fjtune);
+- :mod:`.validate`: every value's range, one-line FjtuneError on bad input;
+- :mod:`.numerics`: config -> robot, one member's SimParams, SimSettings (``problem_from``);
+- :mod:`.compose`: Hydra's compose API (``load``, ``compose``, ``jobs``).
+"""
+
+from .compose import CONF_DIR, Job, compose, jobs, load, register
+from .experiments import names
+from .numerics import delay_bounds, gains_of, params_from, per_joint, problem_from, settings_from
+from .schema import (AxisConfig, CheckConfig, Config, ConstantsConfig, MonteCarloConfig, SweepConfig,
+                     TuneConfig)
+from .validate import require_choice, require_positive, validate
+
+__all__ = [
+    "CONF_DIR", "Job", "compose", "jobs", "load", "register", "names", "delay_bounds", "gains_of",
+    "params_from", "per_joint", "problem_from", "settings_from", "AxisConfig", "CheckConfig", "Config",
+    "ConstantsConfig", "MonteCarloConfig", "SweepConfig", "TuneConfig", "require_choice",
+    "require_positive", "validate",
+]

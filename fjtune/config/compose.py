@@ -1,0 +1,154 @@
+"""Configs composed from ``conf/`` with Hydra's compose API, exactly as the command line does.
+
+:func:`load` is the library's entry: an experiment and overrides in, a :class:`Problem` out.
+:func:`compose` gives the validated configs of any verb (the schema is the same for all);
+:func:`jobs` adds each job's output directory, for the command line. Nothing is written, no
+directory is made or checked by :func:`load` and :func:`compose`, and Hydra's global state is
+cleared again before they return (only the schema and the ``sweeps/`` resolver stay registered,
+as every composition needs them). Hydra's and OmegaConf's errors come out as one-line
+:class:`FjtuneError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+from omegaconf import OmegaConf, open_dict
+
+from ..errors import FjtuneError
+from ..sim.configured import Problem
+from .experiments import names
+from .numerics import problem_from
+from .schema import Config
+from .validate import validate
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+SWEEPS_DIR = Path(__file__).resolve().parents[2] / "sweeps"
+
+
+def register() -> None:
+    """What composing needs first: the schema in Hydra's ConfigStore (``conf/config.yaml``
+    extends it) and the resolver ``${fjtune.sweeps_dir:}`` that ``hydra.searchpath`` uses to
+    find the sweep specs as an absolute path, whatever the working directory (Hydra reads the
+    search path before composing, so the resolver must exist by then)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="fjtune_schema", node=Config)
+    if not OmegaConf.has_resolver("fjtune.sweeps_dir"):
+        OmegaConf.register_new_resolver("fjtune.sweeps_dir", lambda: str(SWEEPS_DIR))
+
+
+def named(overrides: Sequence[str], verb: str, experiment_required: bool = True) -> list[str]:
+    """The overrides, with ``name=VERB`` added for a verb that runs without +experiment."""
+    given = any(o.lstrip("+~").split("=")[0] in ("experiment", "name") for o in overrides)
+    return list(overrides) if experiment_required or given else [*overrides, f"name={verb}"]
+
+
+def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
+    """The override list of every job a (multi)run would launch."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    if not multirun:
+        return [list(overrides)]
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def explain(exc: BaseException, overrides: Sequence[str]) -> FjtuneError:
+    """A Hydra / OmegaConf composition error as a one-line FjtuneError (key, value, allowed)."""
+    from hydra.errors import MissingConfigException
+    from omegaconf.errors import ValidationError
+
+    def given(key):
+        for o in overrides:
+            k, _, v = o.lstrip("+~").partition("=")
+            if k == key:
+                return v
+        return None
+
+    chain, e = [], exc
+    while e is not None and e not in chain:
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    for e in chain:
+        if isinstance(e, MissingConfigException) and e.options is not None:
+            group, _, name = (e.missing_cfg_file or "").rpartition("/")
+            return FjtuneError(group or "config", name, f"unknown; one of {', '.join(sorted(e.options))}")
+        if isinstance(e, ValidationError) and getattr(e, "full_key", None):
+            return FjtuneError(e.full_key, given(e.full_key), str(e).splitlines()[0])
+        key = re.match(r"Could not override '([^']+)'", str(e))
+        if key:
+            parent = key.group(1).rpartition(".")[0]
+            node = OmegaConf.select(OmegaConf.structured(Config), parent) if parent else OmegaConf.structured(Config)
+            keys = ", ".join(node.keys()) if node is not None and hasattr(node, "keys") else "see conf/"
+            return FjtuneError(key.group(1), given(key.group(1)), f"unknown key; keys here: {keys}")
+    text = " ".join(str(exc).replace("Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.", "").split())
+    return FjtuneError("overrides", " ".join(overrides), text)
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    config: Config  # validated
+    outdir: Path | None  # hydra.run.dir (hydra.sweep.dir's job directory in a multirun); not made or checked
+
+
+def jobs(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,
+         experiment_required: bool = True, outdirs: bool = True) -> list[Job]:
+    """Compose and validate every job's config (FjtuneError on the first bad one); with
+    ``outdirs``, resolve each job's output directory as Hydra would name it for ``verb``."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    register()
+    overrides = named(overrides, verb, experiment_required)
+    hydra_config = HydraConfig.instance()
+    before = hydra_config.cfg
+    GlobalHydra.instance().clear()
+    out = []
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
+            for ov in job_overrides(overrides, multirun):
+                cfg = hydra_compose("config", overrides=ov, return_hydra_config=outdirs)
+                if OmegaConf.is_missing(cfg, "name"):
+                    raise FjtuneError("+experiment", None, f"required: one of {', '.join(names())}")
+                outdir = None
+                if outdirs:
+                    hydra_config.set_config(cfg)  # lets ${hydra:...} resolve
+                    outdir = Path(str(cfg.hydra.sweep.dir if multirun else cfg.hydra.run.dir))
+                    with open_dict(cfg):
+                        del cfg["hydra"]
+                out.append(Job(validate(cfg), outdir))
+    except FjtuneError:
+        raise
+    except Exception as exc:  # Hydra / OmegaConf composition errors: one line
+        raise explain(exc, overrides) from None
+    finally:
+        GlobalHydra.instance().clear()
+        hydra_config.cfg = before
+    return out
+
+
+def compose(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,
+            experiment_required: bool = True) -> list[Config]:
+    """The validated config of every job, as ``python -m fjtune VERB overrides`` composes it
+    (the verb's own checks of its sections, ``fjtune.verbs.VERB.validate``, are not applied)."""
+    return [j.config for j in jobs(overrides, verb=verb, multirun=multirun,
+                                   experiment_required=experiment_required, outdirs=False)]
+
+
+def load(experiment: str, *overrides: str) -> Problem:
+    """The configured problem of ``+experiment=EXPERIMENT`` with ``key=value`` overrides.
+
+    The same schema, validation and one-line FjtuneError as the command line; no output
+    directory is computed, nothing is written. ``load("two_link", "gains.scale=2")``.
+    """
+    if not isinstance(experiment, str) or "=" in experiment:
+        raise FjtuneError("experiment", experiment, f"must be an experiment's name: one of {', '.join(names())}")
+    (c,) = compose([f"+experiment={experiment}", *overrides])
+    return problem_from(c)

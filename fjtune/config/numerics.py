@@ -1,0 +1,104 @@
+"""A validated config turned into numerics: the robot, one member's parameters, the settings.
+
+Every verb and ``fjtune.load`` read the config through here, so a key means the same thing
+everywhere: ``gains.scale`` multiplies the six gains wherever gains are read, and
+``montecarlo.draw`` replaces the configured plant by that Monte-Carlo draw of it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from ..errors import FjtuneError
+from ..model.reference import Reference
+from ..model.robots import ROBOTS
+from ..runtime import float64_scope
+from ..sim.configured import Problem
+from ..sim.montecarlo import draw
+from ..sim.problem import GAIN_NAMES, SimParams, SimSettings
+from .schema import Config
+
+
+def per_joint(key: str, v, n: int) -> np.ndarray:
+    """A scalar or a list of n finite numbers, as an (n,) array."""
+    if isinstance(v, (ListConfig, DictConfig)):
+        v = OmegaConf.to_container(v)
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise FjtuneError(key, v, f"must be a number or a list of {n} numbers") from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise FjtuneError(key, arr.tolist(), f"must be a number or a list of {n} numbers (n = {n})")
+    if not np.all(np.isfinite(arr)):
+        raise FjtuneError(key, arr.tolist(), "must be finite")
+    return arr
+
+
+def gains_of(c: Config) -> Float[np.ndarray, "6"]:
+    """The six gains k1 k2 k01 k3 k4 k02 the config asks for: each times ``gains.scale``."""
+    return np.array([float(getattr(c.gains, g)) * float(c.gains.scale) for g in GAIN_NAMES])
+
+
+def delay_bounds(c: Config, drawn: bool) -> tuple[float, float]:
+    """The longest tau1 and tau2 a member can have: the configured delays, or with ``drawn``
+    the top of a Monte-Carlo delay range where ``montecarlo.tau1``/``tau2`` set one."""
+    mc = c.montecarlo
+    return tuple(float(max(rng) if drawn and rng is not None else tau)
+                 for tau, rng in ((c.plant.tau1, mc.tau1), (c.plant.tau2, mc.tau2)))
+
+
+def settings_from(c: Config) -> SimSettings:
+    """The batch-wide settings; the delay buffer holds every delay the member may have."""
+    s = c.sim
+    longest = max(delay_bounds(c, drawn=c.montecarlo.draw is not None))
+    return SimSettings(
+        dt=float(s.dt),
+        t_end=float(s.t_end),
+        settle=None if s.settle is None else float(s.settle),
+        save_every=float(s.save_every),
+        tau_max=float(s.tau_max if s.tau_max is not None else longest),
+        divergence_threshold=float(s.divergence_threshold),
+        switching=s.switching,
+    )
+
+
+def params_from(c: Config) -> SimParams:
+    """One member's parameters: the configured plant, or its draw ``montecarlo.draw`` (drawn
+    exactly as a sweep's sample with that draw, from ``seed`` and the ``montecarlo`` ranges)."""
+    robot = ROBOTS[c.plant.robot]
+    n = robot.n
+    j = lambda key, v: jnp.asarray(per_joint(key, v, n))
+    u = c.uncertainty
+    params = SimParams(
+        plant=robot.plant_params(
+            tau=(c.plant.tau1, c.plant.tau2),
+            scales=(u.perturbation_scale, u.delayed_term_scale, u.disturbance_scale),
+        ),
+        gains=jnp.asarray(gains_of(c)),
+        x0=jnp.concatenate([j(f"init.{k}", getattr(c.init, k)) for k in ("q1", "q1d", "q2", "q2d")]),
+        eta0=jnp.concatenate([j("init.eta10", c.init.eta10), j("init.eta20", c.init.eta20)]),
+        ref=Reference(
+            omega=jnp.asarray(float(c.reference.omega)),
+            amplitude=j("reference.amplitude", c.reference.amplitude),
+            phase=j("reference.phase", c.reference.phase),
+            offset=j("reference.offset", c.reference.offset),
+        ),
+        sample_time=jnp.asarray(float(c.controller.sample_time)),
+    )
+    if c.montecarlo.draw is None:
+        return params
+    drawn = draw(params, c.montecarlo, c.seed, np.array([c.montecarlo.draw]))
+    return jax.tree.map(lambda a: a[0], drawn)
+
+
+def problem_from(c: Config) -> Problem:
+    """The :class:`Problem` of a validated config (numbers made in its ``sim.precision``)."""
+    with float64_scope(c.sim.precision):
+        return Problem(robot=ROBOTS[c.plant.robot], controller=c.controller.kind, params=params_from(c),
+                       settings=settings_from(c), config=c)

@@ -1,0 +1,241 @@
+"""The structured schema of every config: one dataclass per section, all of them here.
+
+Hydra composes the YAML of ``conf/`` (and the sweep specs of ``sweeps/``) against
+:class:`Config`, so an unknown key or a value of the wrong type fails before anything runs;
+:func:`fjtune.config.validate` then checks every value's range. Every verb reads the same
+schema; a verb uses its own sections (``sweep``, ``check``, ``tune``) and leaves the others be.
+
+This module imports no other part of fjtune: every layer above may read the schema.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import field
+from typing import Any
+
+from omegaconf import MISSING
+
+# ---- the closed loop -------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class GainsConfig:
+    k1: float = 2.0
+    k2: float = 10.0
+    k01: float = 20.0
+    k3: float = 40.0
+    k4: float = 60.0
+    k02: float = 80.0
+    scale: float = 1.0  # multiplies all six (a sweep axis gains.scale multiplies on top of it)
+
+
+@dataclasses.dataclass
+class PlantConfig:
+    robot: str = "single_link"
+    tau1: float = 1.0
+    tau2: float = 2.0
+
+
+@dataclasses.dataclass
+class UncertaintyConfig:
+    perturbation_scale: float = 1.0  # multiplies every time-varying perturbation amplitude
+    delayed_term_scale: float = 1.0  # multiplies H1, H2
+    disturbance_scale: float = 1.0  # multiplies d1, d2
+
+
+@dataclasses.dataclass
+class InitConfig:
+    # Per joint; a scalar applies to every joint.
+    q1: Any = 0.0
+    q1d: Any = 0.0
+    q2: Any = 0.0
+    q2d: Any = 0.0
+    eta10: Any = 0.0
+    eta20: Any = 0.0
+
+
+@dataclasses.dataclass
+class ReferenceConfig:
+    # qr_i = offset_i + amplitude_i sin(omega t + phase_i)
+    omega: float = 1.0
+    amplitude: Any = 1.0
+    phase: Any = 0.0
+    offset: Any = 0.0
+
+
+@dataclasses.dataclass
+class ControllerConfig:
+    kind: str = "observer"  # "observer" | "difference"
+    sample_time: float = 1e-3  # backward-difference baseline's T
+
+
+@dataclasses.dataclass
+class SimConfig:
+    dt: float = 1e-3
+    t_end: float = 20.0
+    settle: float | None = None  # None: the last half of the run
+    save_every: float = 1e-3
+    tau_max: float | None = None  # ring-buffer capacity; None: the configured (or drawn) delays
+    divergence_threshold: float = 1e6
+    switching: str = "corrected"  # "corrected" | "blind"
+    precision: str = "float64"  # "float64" | "float32"
+    chunk_size: int | None = None  # None: from memory_budget_mb
+    memory_budget_mb: float = 2048.0
+    progress: bool = True
+
+
+@dataclasses.dataclass
+class MonteCarloConfig:
+    """Distributions of the random perturbations (each draw: uniform on the range given), for
+    sweeps (``sweep.seeds`` draws per point) and tuning (its training and held-out draws).
+
+    Factors multiply the experiment's values; [1, 1] (or 0 for the jitters) keeps them fixed.
+    """
+
+    amp_factor: list[float] = field(default_factory=lambda: [0.5, 1.5])  # perturbation amplitudes
+    freq_factor: list[float] = field(default_factory=lambda: [0.5, 1.5])  # their frequencies
+    phase_jitter: float = 3.141592653589793  # added to their phases, uniform on +-
+    tau1: list[float] | None = None  # [lo, hi] seconds; None keeps plant.tau1
+    tau2: list[float] | None = None
+    dist_factor: list[float] = field(default_factory=lambda: [0.5, 1.5])  # d1, d2 coefficients
+    init_offset: float = 0.05  # added to q1(0), uniform on +- (rad)
+    draw: int | None = None  # simulate one draw (a sweep's samples.csv column `seed`); None: the plant as configured
+
+
+# ---- python -m fjtune sweep ------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class AxisConfig:
+    """One grid axis: explicit ``values``, or ``num`` points from ``start`` to ``stop``
+    (evenly spaced, or geometrically with ``log: true``)."""
+
+    key: str = MISSING  # a sweepable config key, e.g. gains.k2, gains.scale, plant.tau1
+    values: list[float] | None = None
+    start: float | None = None
+    stop: float | None = None
+    num: int | None = None
+    log: bool = False
+
+
+@dataclasses.dataclass
+class SweepConfig:
+    """A sweep spec (``sweeps/sweep/NAME.yaml``, selected with ``sweep=NAME``): a list of axes
+    over numeric config keys, whose Cartesian product is the grid, and ``seeds`` Monte-Carlo
+    draws per grid point."""
+
+    name: str = "custom"  # the spec's name, for titles and the record
+    axes: list[AxisConfig] = field(default_factory=list)
+    seeds: int = 0  # Monte-Carlo draws per grid point; 0: Monte-Carlo off (the nominal plant)
+    store: str = "results/sweeps"  # per-chunk results, one directory per config hash (resume)
+    fresh: bool = False  # recompute every chunk even if the store has it
+    figures: bool = True
+    distributed: bool = False  # jax.distributed.initialize() first (multi-host, e.g. SLURM)
+
+
+# ---- python -m fjtune check (Theorem 3.1, shared/spec/theorem31.md) ---------------------------
+
+
+@dataclasses.dataclass
+class ConstantsConfig:
+    """Level F: the free constants of the proof (all > 0).
+
+    The defaults are what ``check.search=true`` finds (seed 0) at Example 4.1's gains with
+    printed deltas, rounded: the best margin there (min ratio 0.04, not a certificate).
+    """
+
+    alpha1: float = 29.0
+    alpha5: float = 8.8e-05
+    beta2: float = 0.1
+    beta3: float = 160.0
+    beta4: float = 19.0
+    beta6: float = 0.022
+    a1: float = 590.0
+    a2: float = 110.0
+    a3: float = 34.0
+    a4: float = 0.74
+    a5: float = 20.0
+    a6: float = 1.1
+    a7: float = 47.0
+    a8: float = 110.0
+    a9: float = 4.7
+    a10: float = 99.0
+    a11: float = 720.0
+    a12: float = 0.063
+    a13: float = 0.13
+    a14: float = 0.15
+    a15: float = 0.054
+    rho: float = 9.6
+
+
+@dataclasses.dataclass
+class CheckConfig:
+    mode: str = "check"  # "check" | "min_gains_sequential" | "min_gains_joint"
+    delta_mode: str = "printed"  # "printed" (40)-(42) or "tight" (dropped gain factors kept)
+    verbatim: bool = False  # the formulas as printed: none of the fixes F1, F2, F8, F11
+    constants: ConstantsConfig = field(default_factory=ConstantsConfig)
+    search: bool = False  # search the free constants (maximise the smallest ratio)
+    search_steps: int = 1000  # Adam iterations per phase of every search
+    search_starts: int = 8  # seeded starts (the configured point and perturbations of it)
+    search_time_grid: int = 256  # time points the search evaluates; the result is re-checked on time_grid
+    margin: float = 0.02  # min-gains modes: every ratio >= 1 + margin
+    tau_bar: list[float] | None = None  # (tau1_bar, tau2_bar) delay bounds; None: the configured delays
+    time_grid: int = 4096  # points per common period of the plant and reference
+    horizon: float | None = None  # sup-over-time window [s]; None: the common period
+    q_grid: int = 17  # points per joint over [-pi, pi] for sup over configurations
+
+
+# ---- python -m fjtune tune ---------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class TuneConfig:
+    # -- budget ------------------------------------------------------------------------------
+    steps: int = 100  # gradient evaluations (one optax update after each but the last)
+    train_seeds: int = 8  # training batch: Monte-Carlo draws 0 .. train_seeds-1
+    heldout_seeds: int = 64  # held-out batch: draws heldout_start .. heldout_start+heldout_seeds-1
+    heldout_start: int = 1_000_000  # far from the training ids, so changing train_seeds keeps them disjoint
+    t_end: float | None = None  # horizon of the training runs; None: sim.t_end (held out: always sim.t_end)
+    # -- search space: the six gains k1 k2 k01 k3 k4 k02, in log space ----------------------
+    start: list[float] | None = None  # None: the experiment's gains (times gains.scale)
+    lower: list[float] | None = None  # six absolute bounds; None: lower_factor * start
+    upper: list[float] | None = None  # None: upper_factor * start
+    lower_factor: float = 0.1
+    upper_factor: float = 10.0
+    freeze: list[str] = field(default_factory=list)  # gain names held at their start
+    # -- objective ---------------------------------------------------------------------------
+    error: str = "rms"  # "rms": RMS tracking error over the settle window; "ise": its integral of |e|^2
+    torque_weight: float = 0.5  # weight of the RMS torque term
+    normalize: bool = True  # divide both terms by their training means at the start gains
+    cvar_alpha: float = 0.0  # 0: mean over members; a in (0, 1): CVaR_a, the mean of the worst 1-a
+    failure_penalty: float = 100.0  # cost of a member that diverged or turned non-finite
+    # -- optimiser ---------------------------------------------------------------------------
+    optimizer: str = "adam"  # an optax optimiser by name (fjtune.tune.loop.OPTIMIZERS)
+    lr: float = 0.1  # in log-gain units: 0.1 moves a gain by about 10 % a step
+    clip_norm: float | None = None  # clip the gradient's global norm first
+    max_bad_steps: int = 5  # non-finite steps in a row that are skipped before one is taken
+    patience: int = 15  # stop after this many steps without a relative improvement of min_delta
+    min_delta: float = 1e-3
+    gradient: str = "sensitivity"  # "sensitivity": hand-written forward sensitivities; "jacfwd": jax.jacfwd
+    chunk_size: int | None = None  # training members per compiled call; None: from sim.memory_budget_mb
+
+
+# ---- the root ------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Config:
+    name: str = MISSING  # the experiment
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    gains: GainsConfig = field(default_factory=GainsConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    montecarlo: MonteCarloConfig = field(default_factory=MonteCarloConfig)
+    sweep: SweepConfig = field(default_factory=SweepConfig)
+    check: CheckConfig = field(default_factory=CheckConfig)
+    tune: TuneConfig = field(default_factory=TuneConfig)
+    seed: int = 0

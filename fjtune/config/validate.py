@@ -1,0 +1,104 @@
+"""Every value's range, checked before anything runs: bad input is one FjtuneError naming the
+key, the value and what is allowed.
+
+The schema (:mod:`.schema`) already fixed the keys and the types; this checks the numbers of
+the sections every verb reads (the verbs check their own sections in ``fjtune.verbs``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from ..control import CONTROLLERS
+from ..errors import FjtuneError
+from ..model.robots import ROBOTS
+from ..sim.problem import GAIN_NAMES, _ratio
+from .numerics import delay_bounds, gains_of, per_joint, settings_from
+from .schema import Config
+
+SWITCHING = ("corrected", "blind")
+PRECISIONS = ("float64", "float32")
+
+
+def require_positive(key: str, v) -> None:
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise FjtuneError(key, v, "must be a finite number > 0")
+
+
+def require_choice(key: str, v, allowed) -> None:
+    if v not in allowed:
+        raise FjtuneError(key, v, f"must be one of {', '.join(allowed)}")
+
+
+def _nonnegative(key: str, v) -> None:
+    if not (math.isfinite(v) and v >= 0):
+        raise FjtuneError(key, v, "must be a finite number >= 0")
+
+
+def _range(key: str, v, least: float = -math.inf) -> None:
+    """[lo, hi], finite, with least <= lo <= hi."""
+    if not (len(v) == 2 and all(math.isfinite(x) for x in v) and least <= v[0] <= v[1]):
+        floor = f"{least:g} <= " if math.isfinite(least) else ""
+        raise FjtuneError(key, list(v), f"must be [lo, hi] with {floor}lo <= hi, both finite")
+
+
+def _montecarlo(c: Config) -> None:
+    mc = c.montecarlo
+    for k in ("amp_factor", "freq_factor", "dist_factor"):
+        _range(f"montecarlo.{k}", getattr(mc, k))
+    for k in ("tau1", "tau2"):
+        if getattr(mc, k) is not None:
+            _range(f"montecarlo.{k}", getattr(mc, k), least=0.0)
+    for k in ("phase_jitter", "init_offset"):
+        _nonnegative(f"montecarlo.{k}", getattr(mc, k))
+    if mc.draw is not None and mc.draw < 0:
+        raise FjtuneError("montecarlo.draw", mc.draw, "must be a draw index >= 0 (or null: no draw)")
+
+
+def validate(cfg) -> Config:
+    """Config object from a composed DictConfig, with every value's range checked."""
+    c: Config = OmegaConf.to_object(cfg) if not isinstance(cfg, Config) else cfg
+    require_choice("plant.robot", c.plant.robot, tuple(ROBOTS))
+    n = ROBOTS[c.plant.robot].n
+    for g in (*GAIN_NAMES, "scale"):
+        require_positive(f"gains.{g}", getattr(c.gains, g))
+    if not np.all(np.isfinite(gains_of(c))):
+        raise FjtuneError("gains.scale", c.gains.scale, "makes a gain overflow: gains times scale must be finite")
+    for k in ("tau1", "tau2"):
+        _nonnegative(f"plant.{k}", getattr(c.plant, k))
+    for k in ("perturbation_scale", "delayed_term_scale", "disturbance_scale"):
+        _nonnegative(f"uncertainty.{k}", getattr(c.uncertainty, k))
+    for k in ("q1", "q1d", "q2", "q2d", "eta10", "eta20"):
+        per_joint(f"init.{k}", getattr(c.init, k), n)
+    for k in ("amplitude", "phase", "offset"):
+        per_joint(f"reference.{k}", getattr(c.reference, k), n)
+    if not math.isfinite(c.reference.omega):
+        raise FjtuneError("reference.omega", c.reference.omega, "must be finite")
+    require_choice("controller.kind", c.controller.kind, tuple(CONTROLLERS))
+    _montecarlo(c)
+    s = c.sim
+    require_positive("sim.dt", s.dt)
+    require_positive("sim.t_end", s.t_end)
+    settings = settings_from(c)
+    settings.n_steps, settings.save_stride  # raise if not multiples of dt
+    if c.controller.kind == "difference":
+        require_positive("controller.sample_time", c.controller.sample_time)
+        _ratio("controller.sample_time", c.controller.sample_time, s.dt)
+    if s.settle is not None and not (0 <= s.settle < s.t_end):
+        raise FjtuneError("sim.settle", s.settle, f"must be in [0, sim.t_end={s.t_end})")
+    longest = max(delay_bounds(c, drawn=c.montecarlo.draw is not None))
+    if s.tau_max is not None and s.tau_max < longest:
+        raise FjtuneError("sim.tau_max", s.tau_max, f"must be >= every delay of the run ({longest:g}: plant.tau1 "
+                          "and plant.tau2, or with montecarlo.draw the top of montecarlo.tau1/tau2)")
+    require_positive("sim.divergence_threshold", s.divergence_threshold)
+    require_choice("sim.switching", s.switching, SWITCHING)
+    require_choice("sim.precision", s.precision, PRECISIONS)
+    if s.chunk_size is not None and s.chunk_size < 1:
+        raise FjtuneError("sim.chunk_size", s.chunk_size, "must be >= 1 (or null)")
+    require_positive("sim.memory_budget_mb", s.memory_budget_mb)
+    if c.seed < 0:
+        raise FjtuneError("seed", c.seed, "must be >= 0")
+    return c

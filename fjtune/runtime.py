@@ -1,0 +1,95 @@
+"""How this process runs JAX: its CPU device count, float64, the persistent compilation cache.
+
+Nothing here happens on ``import fjtune``: the command line, the benchmarks and the tests call
+:func:`configure` first, so that every figure is computed the same way. A library user who
+never calls it gets JAX's own defaults (one CPU device, float32 unless asked, no cache);
+``fjtune.load`` and ``fjtune.simulate`` still compute in float64 (:func:`float64_scope`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from pathlib import Path
+
+from .errors import FjtuneError
+
+CACHE_DIR = Path(__file__).resolve().parent.parent / ".cache" / "jax"
+_COUNT_FLAG = re.compile(r"--xla_force_host_platform_device_count=(\S*)")
+
+
+def cpu_devices(devices: int | None = None) -> int:
+    """The CPU device count :func:`configure` asks for.
+
+    XLA:CPU runs one device's program on about one core for arrays this small; one host device
+    per core lets every batch be split over the cores (fjtune.sim.shard), with the same numbers.
+    ``devices`` if given; else a device count already in XLA_FLAGS, else FJTUNE_CPU_DEVICES
+    (1: off), else the cores this process may use.
+    """
+    if devices is not None:
+        if not (isinstance(devices, int) and not isinstance(devices, bool) and devices >= 1):
+            raise FjtuneError("devices", devices, "must be an integer >= 1 (or None: one per core)")
+        return devices
+    flagged = _COUNT_FLAG.search(os.environ.get("XLA_FLAGS", ""))
+    if flagged:
+        key, n = "XLA_FLAGS", flagged.group(1)
+    else:
+        key, n = "FJTUNE_CPU_DEVICES", os.environ.get("FJTUNE_CPU_DEVICES", "").strip()
+        n = n or str(len(os.sched_getaffinity(0)))
+    if not (n.isdigit() and int(n) >= 1):
+        raise FjtuneError(key, n, "the CPU device count must be an integer >= 1")
+    return int(n)
+
+
+def _backends_started() -> bool:
+    # JAX has no public predicate for this; the device count is fixed once backends exist.
+    from jax._src import xla_bridge
+
+    return xla_bridge.backends_are_initialized()
+
+
+def configure(*, devices: int | None = None, x64: bool = True, cache_dir: str | Path | None = CACHE_DIR) -> None:
+    """The command line's JAX settings for this process; call it before the first computation.
+
+    ``devices``: XLA CPU devices (:func:`cpu_devices`; None: one per core). They are fixed when
+    JAX starts its backends: if that has happened with another count, FjtuneError (the same count
+    is fine, so calling this twice is harmless). ``x64``: float64 by default (the observer gains
+    are high: k02^2 = 6400 multiplies q2). ``cache_dir``: where compiled programs are kept
+    (compiling one closed loop takes 10-60 s and every process would pay it again); the default,
+    the repository's ``.cache/jax``, yields to JAX_COMPILATION_CACHE_DIR; None leaves the cache be.
+    """
+    import jax
+
+    n = cpu_devices(devices)
+    if _backends_started():
+        have = len(jax.devices("cpu"))
+        if have != n:
+            raise FjtuneError("devices", n, f"JAX already runs with {have} CPU device(s): call "
+                              "fjtune.configure() before the first JAX computation")
+    elif devices is not None or not _COUNT_FLAG.search(os.environ.get("XLA_FLAGS", "")):
+        jax.config.update("jax_num_cpu_devices", n)
+    jax.config.update("jax_enable_x64", bool(x64))
+    if cache_dir is None:
+        return
+    if not (cache_dir == CACHE_DIR and os.environ.get("JAX_COMPILATION_CACHE_DIR")):
+        if jax.config.jax_compilation_cache_dir != str(cache_dir):
+            jax.config.update("jax_compilation_cache_dir", str(cache_dir))
+    # Programs compiling in over 0.5 s are kept (ours, not the many tiny eager ops), whatever their size.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def float64_scope(dtype):
+    """A context in which JAX makes float64 arrays, when ``dtype`` is float64 and x64 is off.
+
+    ``jax.enable_x64`` is JAX's thread-local context manager for the ``jax_enable_x64`` option:
+    inside it float64 arrays are made and kept (they stay float64 after it), and nothing global
+    changes. With x64 already on (after :func:`configure`), or for float32, it does nothing.
+    """
+    import jax
+    import numpy as np
+
+    if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
+        return jax.enable_x64(True)
+    return contextlib.nullcontext()

@@ -1,0 +1,83 @@
+"""Monte-Carlo draws of the plant's perturbations, reproducible from (seed, draw index).
+
+Draw i uses ``fold_in(PRNGKey(seed), i)`` alone, so its numbers do not depend on the batch it
+is drawn in, the chunk size or the device count: a sweep's sample, a tuning batch and a replay
+(``simulate montecarlo.draw=i``) of the same (seed, i) are the same plant. The distributions
+come in as :class:`Ranges` (``fjtune.config``'s ``montecarlo`` section is one), so sweeps and
+tuning share this module without the simulation layer knowing the config.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .problem import SimParams
+
+DRAWN = ("pert_amp", "pert_freq", "pert_phase", "dist_coef")  # PlantParams leaves a draw changes
+
+
+class Ranges(Protocol):
+    """Each draw is uniform on the range given. Factors multiply the member's values; jitters and
+    the initial offset are added, uniform on +- the number; a delay range (seconds) replaces the
+    member's delay, None keeps it."""
+
+    amp_factor: tuple[float, float]  # perturbation amplitudes
+    freq_factor: tuple[float, float]  # their frequencies
+    phase_jitter: float  # added to their phases
+    tau1: tuple[float, float] | None
+    tau2: tuple[float, float] | None
+    dist_factor: tuple[float, float]  # d1, d2 coefficients
+    init_offset: float  # added to q1(0)
+
+
+def _uniform(key, shape, lo, hi, dtype):
+    return jax.random.uniform(key, shape, dtype, minval=lo, maxval=hi)
+
+
+def draw_one(base: SimParams, mc: Ranges, key) -> SimParams:
+    """One perturbed copy of ``base`` (a single member)."""
+    pl = base.plant
+    dt = pl.theta0.dtype
+    k = jax.random.split(key, 7)
+    n = base.x0.shape[0] // 4
+    tau = pl.tau
+    if mc.tau1 is not None:
+        tau = tau.at[0].set(_uniform(k[4], (), *mc.tau1, dt))
+    if mc.tau2 is not None:
+        tau = tau.at[1].set(_uniform(k[5], (), *mc.tau2, dt))
+    plant = pl.replace(
+        pert_amp=pl.pert_amp * _uniform(k[0], pl.pert_amp.shape, *mc.amp_factor, dt),
+        pert_freq=pl.pert_freq * _uniform(k[1], pl.pert_freq.shape, *mc.freq_factor, dt),
+        pert_phase=pl.pert_phase + _uniform(k[2], pl.pert_phase.shape, -mc.phase_jitter, mc.phase_jitter, dt),
+        dist_coef=pl.dist_coef * _uniform(k[3], pl.dist_coef.shape, *mc.dist_factor, dt),
+        tau=tau,
+    )
+    dq = _uniform(k[6], (n,), -mc.init_offset, mc.init_offset, dt)
+    return base.replace(plant=plant, x0=base.x0.at[:n].add(dq))
+
+
+def draw(base: SimParams, mc: Ranges, seed: int, ids: Int[Array, " B"] | np.ndarray) -> SimParams:
+    """A batch: member b perturbed with key fold_in(PRNGKey(seed), ids[b]).
+
+    ``base`` may be a single member or already a batch (then one draw per member).
+    """
+    root = jax.random.PRNGKey(seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(ids, jnp.uint32))
+    batched = base.gains.ndim == 2
+    return jax.vmap(lambda b, key: draw_one(b, mc, key), in_axes=(0 if batched else None, 0))(base, keys)
+
+
+def drawn_numbers(base: SimParams, params: SimParams) -> dict[str, Float[np.ndarray, "B k"]]:
+    """What the draws made of ``base`` in the batch ``params``, one (B, k) array per quantity:
+    the perturbation amplitudes, frequencies and phases and the disturbance coefficients
+    simulated, the delays (``tau``), and ``init_offset``, each member's q1(0) minus base's."""
+    n = base.x0.shape[0] // 4
+    out = {name: np.asarray(getattr(params.plant, name)) for name in DRAWN}
+    out["tau"] = np.asarray(params.plant.tau)
+    out["init_offset"] = np.asarray(params.x0)[:, :n] - np.asarray(base.x0)[:n]
+    return out
