@@ -12,8 +12,10 @@ import io
 import numpy as np
 from jaxtyping import Float, Int
 
-from ..sim.metrics import METRIC_NAMES, OK, STATUS_NAMES, summarize
+from ..sim.metrics import METRIC_NAMES, summarize
+from ..sim.montecarlo import DRAWN
 from ..sim.problem import GAIN_NAMES
+from ..sim.status import Status
 from .grid import Grid
 
 
@@ -26,16 +28,25 @@ def csv_text(rows: list[dict]) -> str:
     return out.getvalue()
 
 
-def sample_rows(grid: Grid, results: dict) -> list[dict]:
-    """samples.csv: the gains and delays simulated, the other swept values, the draw, the measures.
+DRAWN_COLUMNS = (*DRAWN, "init_offset")  # (N, k) results, one column NAME_j each with Monte-Carlo on
 
-    ``results``: per-sample ``gains`` (N, 6), ``tau`` (N, 2) and the engine's metrics.
+
+def sample_rows(grid: Grid, results: dict) -> list[dict]:
+    """samples.csv: the gains and delays simulated, the other swept values, the draw (``seed``:
+    replay it with ``simulate montecarlo.draw=SEED``) and, with Monte-Carlo on, every number it
+    drew (``pert_amp_3``: the amplitude of theta's 4th perturbation simulated, ...), the measures.
+
+    ``results``: per-sample ``gains`` (N, 6), ``tau`` (N, 2), the :data:`DRAWN_COLUMNS` arrays
+    of :func:`fjtune.sim.montecarlo.drawn_numbers` (N, k) and the engine's metrics.
     """
     ids = np.arange(len(results["status"]))
     at = grid.points[grid.point_of(ids)]
     others = [(a, k) for a, k in enumerate(grid.keys) if not k.startswith("gains.k") and k not in
               ("plant.tau1", "plant.tau2")]
     seeds = grid.seed_of(ids)
+    drawn = [(f"{name}_{j}", results[name][:, j]) for name in DRAWN_COLUMNS if grid.seeds
+             for j in range(results[name].shape[1])]
+    labels = Status.labels(results["status"])
     rows = []
     for i in ids:
         r = {"sample": int(i), "point": int(grid.point_of(i))}
@@ -43,8 +54,9 @@ def sample_rows(grid: Grid, results: dict) -> list[dict]:
         r |= {"tau1": float(results["tau"][i, 0]), "tau2": float(results["tau"][i, 1])}
         r |= {k: float(at[i, a]) for a, k in others}
         r["seed"] = int(seeds[i])
+        r |= {column: float(v[i]) for column, v in drawn}
         r |= {m: float(results[m][i]) for m in METRIC_NAMES}
-        r["status"] = STATUS_NAMES[int(results["status"][i])]
+        r["status"] = labels[i]
         r["t_final"] = float(results["t_final"][i])  # when a failed run stopped
         rows.append(r)
     return rows
@@ -68,7 +80,7 @@ def bands(values: Float[np.ndarray, " N"], measure: Float[np.ndarray, " N"],
     out |= {"x": xs, "failures": np.zeros(len(xs), int), "count": np.zeros(len(xs), int)}
     for j, x in enumerate(xs):
         here = values == x
-        ok = measure[here & (status == OK)]
+        ok = measure[here & Status.is_ok(status)]
         out["count"][j], out["failures"][j] = here.sum(), here.sum() - ok.size
         if ok.size:
             out["median"][j], out["max"][j] = np.median(ok), ok.max()

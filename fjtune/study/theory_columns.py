@@ -16,7 +16,8 @@ import numpy as np
 from jaxtyping import Float
 
 from ..config import Config
-from ..theory import CONSTANT_NAMES, Bounds, bounds_from_config, certify
+from ..theory import Bounds, bounds_from_config, certify
+from ..theory.certificate import constants_of
 
 THEORY_COLUMNS = ("certified", "min_ratio", "mu")
 
@@ -27,8 +28,8 @@ def theory_columns(cfg: Config, gains: Float[np.ndarray, "P 6"], bounds: Bounds 
     ``bounds``: :func:`bounds_from_config` of ``cfg``, when the caller already has it (computing
     it is most of the cost, and it does not depend on the gains or the delta mode).
     """
-    constants = jnp.asarray([float(getattr(cfg.check.constants, n)) for n in CONSTANT_NAMES])
-    out = certify(bounds if bounds is not None else bounds_from_config(cfg), jnp.asarray(gains, float), constants,
+    bounds = bounds if bounds is not None else bounds_from_config(cfg)
+    out = certify(bounds, jnp.asarray(gains, float), constants_of(cfg),
                   delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
     return {k: np.asarray(out[k]) for k in THEORY_COLUMNS}
 

@@ -14,7 +14,7 @@ vmapped over the starts, in two phases:
   k4, k02 from (45) at fixed constants (given, or those of the joint search).
 
 The margin lets a result found on the search's coarse time grid survive the re-check on the
-full grid (:func:`fjtune.theory.run.run` re-evaluates and reports what the full grid says).
+full grid (:func:`fjtune.theory.certificate.certificate` re-evaluates and reports what the full grid says).
 """
 
 from __future__ import annotations

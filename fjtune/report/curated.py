@@ -1,13 +1,15 @@
-"""``python -m fjtune report``: regenerate the curated results (``results/``) of both examples.
+"""The curated report (``results/``) of both examples: :func:`build_report` (the library half of
+``python -m fjtune report``).
 
 Every figure of the tool, from fresh simulations: the paper panels of the five cases, the
 measured ultimate bound beside Theorem 3.1 along a common gain scale and along each single gain,
 a two-gain map of the fraction of samples that stay bounded with the certified region, the
-Monte-Carlo histograms; small CSV/JSON tables and a README that shows and explains each figure.
+Monte-Carlo histograms; small CSV/JSON tables and a README (:mod:`.readme`) that shows and
+explains each figure.
 
-The experiment is irrelevant (``NEEDS_EXPERIMENT = False``: the CLI names the job ``report``).
-Every sweep runs in chunks of one size, at the experiments' own t_end and dt, so one compiled
-program per example serves all of them; chunks are stored (``sweep.store``) and reused on rerun.
+Every sweep runs through the sweep's own steps (:mod:`fjtune.study.sweep`) in chunks of one
+size, at the experiments' own t_end and dt, so one compiled program per example serves all of
+them; chunks are stored (``sweep.store``) and reused on rerun.
 """
 
 from __future__ import annotations
@@ -19,21 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cli import compose_jobs
-from ..config import Config, build
+from ..config import Config, gains_of, load
 from ..io import save_figure, write_json, write_text
 from ..model.robots import ROBOTS
-from ..sim.metrics import METRIC_NAMES, OK, STATUS_NAMES
+from ..sim.metrics import METRIC_NAMES
 from ..sim.problem import GAIN_NAMES, stack
 from ..sim.simulate import simulate
-from ..study import run as sweep_verb
+from ..sim.status import Status
+from ..study.sweep import compute, prepare
 from ..study.tables import bands, csv_text, point_rows
 from ..study.theory_columns import THEORY_COLUMNS, theory_columns
 from ..theory import bounds_from_config
 from . import sweep_figures, theory_figures
-from .figures import paper_panels
+from .panels import paper_panels
+from .readme import readme
 
-NEEDS_EXPERIMENT = False
 RESULTS_DIR = Path(__file__).resolve().parents[2] / "results"
 CASES = ("single_link", "single_link_nominal", "single_link_fast", "two_link", "two_link_diff")
 EXAMPLES = ("single_link", "two_link")
@@ -62,12 +64,6 @@ def results_dir() -> Path:
     return Path(os.environ.get("FJTUNE_RESULTS_DIR") or RESULTS_DIR)
 
 
-def validate(cfg: Config) -> None:
-    from ..cli import _check_writable
-
-    _check_writable(results_dir())
-
-
 # ---- computing ----------------------------------------------------------------------------------
 
 
@@ -76,9 +72,8 @@ def case_runs(cases: tuple[str, ...], overrides: tuple[str, ...]) -> dict[str, t
     settings run as one batch (one compiled program)."""
     groups: dict = {}
     for name in cases:
-        cfg = compose_jobs("simulate", [f"+experiment={name}", *overrides])[0][0]
-        robot, controller, params, settings = build(cfg)
-        groups.setdefault((robot.name, controller, settings), []).append((name, params))
+        p = load(name, *overrides)
+        groups.setdefault((p.robot.name, p.controller, p.settings), []).append((name, p.params))
     out = {}
     for (robot, controller, settings), members in groups.items():
         res = simulate(ROBOTS[robot], stack([p for _, p in members]), controller=controller,
@@ -86,7 +81,7 @@ def case_runs(cases: tuple[str, ...], overrides: tuple[str, ...]) -> dict[str, t
         for i, (name, _) in enumerate(members):
             tr = {k: np.asarray(v[i]) for k, v in res.trajectories.items()}
             m = {k: float(res.metrics[k][i]) for k in METRIC_NAMES}
-            m["status"] = STATUS_NAMES[int(res.metrics["status"][i])]
+            m["status"] = Status(int(res.metrics["status"][i])).label
             out[name] = (controller, {"t": res.t, **tr}, m)
     return out
 
@@ -98,12 +93,11 @@ def axes_override(axes: dict[str, np.ndarray]) -> str:
 
 def sweep(example: str, name: str, axes: dict[str, np.ndarray], seeds: int, sizes: Sizes,
           overrides: tuple[str, ...], store: Path) -> tuple[Config, object, dict]:
-    """One sweep of ``example`` through the sweep verb's own steps: (config, grid, results)."""
-    cfg = compose_jobs("sweep", [f"+experiment={example}", f"sweep.name={name}", f"sweep.seeds={seeds}",
-                                 axes_override(axes), f"sim.chunk_size={sizes.chunk}", "sim.progress=false",
-                                 f"sweep.store={store}", *overrides])[0][0]
-    job = sweep_verb.prepare(cfg)
-    results, _, _ = sweep_verb.compute(cfg, job, {}, True)
+    """One sweep of ``example`` through the sweep's own steps: (config, grid, results)."""
+    cfg = load(example, f"sweep.name={name}", f"sweep.seeds={seeds}", axes_override(axes),
+               f"sim.chunk_size={sizes.chunk}", "sim.progress=false", f"sweep.store={store}", *overrides).config
+    job = prepare(cfg)
+    results, _, _ = compute(cfg, job, {}, True)
     return cfg, job.grid, results
 
 
@@ -113,8 +107,8 @@ def around(value: float, sizes: Sizes, points: int) -> np.ndarray:
 
 def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path) -> dict:
     """Every sweep of one example: name -> (config, grid, results)."""
-    base = compose_jobs("sweep", [f"+experiment={example}", *overrides])[0][0]
-    paper = {g: float(getattr(base.gains, g)) for g in GAIN_NAMES}
+    base = load(example, *overrides).config
+    paper = {g: float(getattr(base.gains, g)) for g in GAIN_NAMES}  # the axes are config keys
     lo, hi, n = sizes.scale
     specs = {"scale": ({"gains.scale": np.geomspace(lo, hi, n)}, sizes.scale_seeds)}
     specs |= {g: ({f"gains.{g}": around(paper[g], sizes, sizes.gain_points)}, sizes.gain_seeds) for g in GAIN_NAMES}
@@ -145,7 +139,7 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     cfg0 = studies["scale"][0]
     names = list(studies)
     gains = [g.per_point_value(r["gains"]) for _, g, r in studies.values()]
-    paper = np.array([[float(getattr(cfg0.gains, g)) for g in GAIN_NAMES]])
+    paper = gains_of(cfg0)[None]  # as simulated
     # one certify call per mode for every point of every study, plus the paper's gains
     flat = theory_by_mode(cfg0, np.concatenate([*gains, paper]))
     cuts = np.cumsum([0, *(len(g) for g in gains)])
@@ -181,7 +175,7 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     save_figure(fig, figdir / f"{example}_map.png", dpi=DPI)
     facts["map"] = {"ok_min": float(ok.min()), "ok_max": float(ok.max()), "certified": int(cert.sum()), "points": ok.size}
     cfg, grid, results = studies["montecarlo"]
-    good = results["status"] == OK
+    good = Status.is_ok(results["status"])
     fig = sweep_figures.measure_histograms({m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")},
                                            good, title(f"{grid.n_samples} random plants at the paper's gains"))
     save_figure(fig, figdir / f"{example}_histograms.png", dpi=DPI)
@@ -211,79 +205,3 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     write_json(out / "report.json", facts)
     write_text(out / "README.md", readme(facts))
     return facts
-
-
-def run(cfg: Config, outdir: Path) -> dict:
-    out = results_dir()
-    facts = build_report(out)
-    print(f"report: {len(list((out / 'figures').glob('*.png')))} figures in {facts['seconds']:.0f} s -> {out}")
-    return facts
-
-
-# ---- README ---------------------------------------------------------------------------------------
-
-
-def _g(v) -> str:
-    return "n/a" if v is None else f"{v:.3g}"
-
-
-def readme(f: dict) -> str:
-    """results/README.md: every figure, each with one sentence stating what it shows."""
-    s = f["sizes"]
-    lines = ["# fjtune results", "",
-             "Regenerated by `python -m fjtune report` (every number below comes from that run; "
-             f"it took {f['seconds']:.0f} s). Tables: `tables/*.csv` (per grid point: the measured "
-             "statistics and Theorem 3.1's `certified`, `min_ratio`, `mu` in tight and printed delta modes, "
-             "with the configured `check.constants`), numbers: `report.json`." +
-             (f" Overrides: `{' '.join(f['overrides'])}`." if f["overrides"] else ""), ""]
-    lines += ["## Theorem 3.1 in one paragraph", ""]
-    for ex, e in f["examples"].items():
-        p = e["paper"]
-        lines.append(f"- **{ex}**: the paper's gains are {'' if any(m['certified'] for m in p.values()) else 'NOT '}"
-                     f"certified (smallest ratio {_g(p['tight']['min_ratio'])} tight, "
-                     f"{_g(p['printed']['min_ratio'])} printed; certified iff >= 1). Along the common gain "
-                     f"scale the best smallest ratio is {_g(max(e['scale']['min_ratio'].values()))}: "
-                     + ("some gains in range are certified." if e["any_certified"] else
-                        "nothing in any studied range is certified with these constants, so no mu is drawn "
-                        "(the free constants were fitted at the paper's gains; certified gains need the constants "
-                        "searched with them, `check.mode=min_gains_*`, and come out at k4, k02 ~ 1e3-1e6)."))
-    lines += ["", "## The five cases (paper panels, 20 s)", "", "| case | status | ultimate bound | RMS error | peak torque |",
-              "| --- | --- | --- | --- | --- |"]
-    lines += [f"| {n} | {m['status']} | {_g(m['ultimate_bound'])} | {_g(m['rms_error'])} | {_g(m['peak_torque'])} |"
-              for n, m in f["cases"].items()]
-    lines.append("")
-    for n, m in f["cases"].items():
-        lines += [f"![{n}](figures/{n}_panels.png)", "",
-                  f"*{n}*: q1 against qr, q1', q2, q2' and u over time (the paper's panels); status {m['status']}, "
-                  f"ultimate bound {_g(m['ultimate_bound'])} rad.", ""]
-    for ex, e in f["examples"].items():
-        sc = e["scale"]
-        fails = ", ".join(f"{x:.3g}: {k}/{c}" for x, k, c in zip(sc["x"], sc["failures"], sc["count"]) if k)
-        best = int(np.nanargmin(sc["median"])) if np.isfinite(sc["median"]).any() else None
-        lines += [f"## {ex}", "", f"![{ex} scale](figures/{ex}_bound_vs_scale.png)", "",
-                  f"Ultimate bound against a common factor on all six gains ({s['scale_seeds']} random plants per "
-                  f"point) beside the theorem: every plant stays bounded for factors "
-                  + ("in no studied point" if sc["all_ok"] is None else f"{_g(sc['all_ok'][0])} to {_g(sc['all_ok'][1])}")
-                  + f", samples diverge elsewhere (factor: failed/total {fails or 'none'}; "
-                  + ("too low gains lose the delayed loop, and " if sc["all_ok"] and sc["failures"][0] else "")
-                  + "towards the high gains the theorem asks for the loop or its dt = 1 ms "
-                  f"integration goes unstable, which this study does not separate); the median bound is smallest at "
-                  f"factor {_g(None if best is None else float(sc['x'][best]))}"
-                  f" ({_g(None if best is None else float(sc['median'][best]))} rad), while the theorem's smallest "
-                  f"ratio (bottom) peaks at {_g(max(sc['min_ratio'].values()))} and falls as the gains grow, "
-                  f"{'reaching' if max(sc['min_ratio'].values()) >= 1 else 'never reaching'} 1.", ""]
-        for g in GAIN_NAMES:
-            lines += [f"![{ex} {g}](figures/{ex}_bound_vs_{g}.png)", "",
-                      f"Ultimate bound against {g} alone (the paper's value / {s['span']:g} … x {s['span']:g}, "
-                      f"{s['gain_seeds']} plants per point), with the theorem's smallest ratio below.", ""]
-        m = e["map"]
-        lines += [f"![{ex} map](figures/{ex}_map.png)", "",
-                  f"Fraction of {s['map_seeds']} random plants that stay bounded over k2 x k4 (the star: the paper's "
-                  f"gains): between {m['ok_min']:.2f} and {m['ok_max']:.2f}; {m['certified']}/{m['points']} points "
-                  f"certified.", ""]
-        mc = e["montecarlo"]
-        lines += [f"![{ex} histograms](figures/{ex}_histograms.png)", "",
-                  f"{mc['samples']} random plants at the paper's gains: {mc['failed']} failed; ultimate bound "
-                  f"median {_g(mc['ub_median'])} rad, p95 {_g(mc['ub_p95'])} rad — measured bounds are small and "
-                  f"finite although the theorem certifies nothing here.", ""]
-    return "\n".join(lines)

@@ -1,29 +1,25 @@
-"""``python -m fjtune check``: Theorem 3.1's chain for one configured closed loop.
+"""Theorem 3.1's verdict on one configured closed loop (the library half of ``python -m fjtune check``).
 
-:func:`validate` rejects bad input before anything is written; :func:`run` computes every level
-(:mod:`.bounds`, :mod:`.chain`), optionally searches (:mod:`.search`), prints a table and writes
-``check.json``.
+:func:`certificate` computes every level of the chain (:mod:`.bounds`, :mod:`.chain`) at the
+gains and constants the mode asks for (``check.mode``; the searches of :mod:`.search`) and
+returns the record ``check.json`` holds; :func:`certificate_table` is that record as text.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, _choice, _positive, build
-from ..errors import FjtuneError
+from ..config import Config, gains_of
 from ..sim.problem import GAIN_NAMES
-from .bounds import (H_BOUNDS, INITIAL_NAMES, PLANT_NAMES, REFERENCE_NAMES,
-                     bounds_from_config, check_h_bounds, min_time_points)
+from .bounds import INITIAL_NAMES, PLANT_NAMES, REFERENCE_NAMES, bounds_from_config
 from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, evaluate, precondition_names
-from .config import CHECK_MODES, DELTA_MODES
 from .search import min_gains_joint, search_constants, sequential_gains
 
+CHECK_MODES = ("check", "min_gains_sequential", "min_gains_joint")
 FIXES_OFF_IN_VERBATIM = ("F1", "F2", "F8", "F11")
 NECESSARY_NAMES = (
     "k2 > (lambda_M k1 + lambda_K/k1 + lambda_Mdot/2)/(1-epsK)",
@@ -33,60 +29,12 @@ NECESSARY_NAMES = (
 )
 
 
-# ---- input -------------------------------------------------------------------------------------
+# ---- the record -----------------------------------------------------------------------------------
 
 
-def _at_least(key: str, v, lo: int) -> None:
-    if not (isinstance(v, int) and v >= lo):
-        raise FjtuneError(key, v, f"must be an integer >= {lo}")
-
-
-def validate(cfg: Config) -> None:
-    """Every bad input of the verb as one FjtuneError (called before any directory exists)."""
-    c = cfg.check
-    _choice("check.mode", c.mode, CHECK_MODES)
-    _choice("check.delta_mode", c.delta_mode, DELTA_MODES)
-    for g in GAIN_NAMES:
-        _positive(f"gains.{g}", getattr(cfg.gains, g))
-    for name in CONSTANT_NAMES:
-        _positive(f"check.constants.{name}", getattr(c.constants, name))
-    for key, lo in (("search_steps", 1), ("search_starts", 1), ("search_time_grid", 2),
-                    ("time_grid", 16), ("q_grid", 3)):
-        _at_least(f"check.{key}", getattr(c, key), lo)
-    if c.q_grid % 2 == 0:
-        raise FjtuneError("check.q_grid", c.q_grid, "must be odd (the grid then holds q = 0 and +-pi)")
-    _positive("check.margin", c.margin)
-    if c.horizon is not None:
-        _positive("check.horizon", c.horizon)
-    if c.tau_bar is not None:
-        if len(c.tau_bar) != 2:
-            raise FjtuneError("check.tau_bar", list(c.tau_bar),
-                              "delay bounds missing: give [tau1_bar, tau2_bar] (or null for the configured delays)")
-        for i, (t, tau) in enumerate(zip(c.tau_bar, (cfg.plant.tau1, cfg.plant.tau2))):
-            if not (math.isfinite(t) and t >= tau):
-                raise FjtuneError(f"check.tau_bar[{i}]", t, f"must be finite and >= plant.tau{i + 1}={tau}")
-    _, _, params, _ = build(cfg)
-    need = min_time_points(params, c.horizon)
-    if c.time_grid < need:
-        raise FjtuneError("check.time_grid", c.time_grid,
-                          f"must be >= {need} to resolve the fastest sinusoid over the window "
-                          "(or shorten check.horizon)")
-    robot = cfg.plant.robot
-    if robot not in H_BOUNDS:
-        raise FjtuneError("plant.robot", robot,
-                          f"no A6 bound functions in fjtune.theory.bounds.H_BOUNDS (have {', '.join(H_BOUNDS)})")
-    check_h_bounds(robot, H_BOUNDS[robot])
-
-
-# ---- the verb ------------------------------------------------------------------------------------
-
-
-def _constants(cfg: Config) -> jnp.ndarray:
+def constants_of(cfg: Config) -> jnp.ndarray:
+    """The 22 free constants of ``check.constants``, in the order of CONSTANT_NAMES."""
     return jnp.asarray([float(getattr(cfg.check.constants, n)) for n in CONSTANT_NAMES])
-
-
-def _gains(cfg: Config) -> jnp.ndarray:
-    return jnp.asarray([float(getattr(cfg.gains, g)) for g in GAIN_NAMES])
 
 
 def _num(x):
@@ -95,7 +43,7 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
-def report(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
+def record(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
     """check.json's content from the chain's levels at gains k and constants c."""
     cm = cfg.check
     f = lambda a: [_num(v) for v in np.asarray(a)]
@@ -164,7 +112,7 @@ def report(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
     )
 
 
-def _search(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dict]:
+def mode_point(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dict]:
     """The mode's gains and constants, and what the search did."""
     cm = cfg.check
     coarse = bounds.subsample_time(cm.search_time_grid)
@@ -192,20 +140,15 @@ def _search(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dict]:
                       configured=before, sum_log_gains=float(jnp.sum(jnp.log(k))))
 
 
-def run(cfg: Config, outdir: Path) -> dict:
-    validate(cfg)
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+def certificate(cfg: Config) -> dict:
+    """check.json's record: every level of the chain at the mode's gains and constants."""
     bounds = bounds_from_config(cfg)
-    k, c, extra = _search(cfg, bounds, _gains(cfg), _constants(cfg))
+    k, c, extra = mode_point(cfg, bounds, jnp.asarray(gains_of(cfg)), constants_of(cfg))
     out = evaluate(bounds, k, c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
     if cfg.controller.kind != "observer":
         extra["note"] = (f"controller.kind={cfg.controller.kind}: Theorem 3.1 is about the observer "
                          "controller; checked for it with these gains")
-    rep = report(cfg, bounds, k, c, out, extra)
-    (outdir / "check.json").write_text(json.dumps(rep, indent=2) + "\n")
-    print(table(rep))
-    return rep
+    return record(cfg, bounds, k, c, out, extra)
 
 
 # ---- the table -----------------------------------------------------------------------------------
@@ -219,8 +162,8 @@ def _line(title: str, d: dict) -> str:
     return f"{title:<10}" + "  ".join(f"{k}={_g(v)}" for k, v in d.items())
 
 
-def table(rep: dict) -> str:
-    """The report as readable text."""
+def certificate_table(rep: dict) -> str:
+    """The record of :func:`certificate` as readable text."""
     fixes = (f"verbatim (not applied: {', '.join(rep['fixes_not_applied'])})" if rep["verbatim"]
              else "fixes F1-F12 applied")
     L = [f"Theorem 3.1 check: {rep['experiment']} ({rep['robot']}), mode={rep['mode']}, "

@@ -1,4 +1,4 @@
-"""Figures. Each function takes arrays and returns a matplotlib Figure; saving is the caller's."""
+"""The paper's panels (Figures 2, 3, 5, 6) of one trajectory, as a matplotlib Figure; saving is the caller's."""
 
 from __future__ import annotations
 

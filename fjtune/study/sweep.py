@@ -1,0 +1,131 @@
+"""A grid x Monte-Carlo sweep computed chunk by chunk: its plan, what is fixed before the first
+chunk, and every sample's results (the library half of ``python -m fjtune sweep``).
+
+Samples run as batched :func:`fjtune.sim.simulate.simulate` calls, one per chunk; each finished
+chunk is stored at once under the config's hash (:mod:`.store`), so an interrupted sweep rerun
+with the same config computes only what is missing. ``fjtune.verbs.sweep`` writes the tables,
+the record and the figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import Config, problem_from
+from ..config import validate as validate_config
+from ..errors import FjtuneError
+from ..model.robots import Robot
+from ..provenance import versions
+from ..sim import shard
+from ..sim.metrics import METRIC_NAMES
+from ..sim.montecarlo import drawn_numbers
+from ..sim.problem import SimParams, SimSettings
+from ..sim.simulate import chunk_size_for, simulate
+from .axes import with_value
+from .grid import Grid, grid_from
+from .samples import sample_params, tau_bound
+from .store import ChunkStore, chunk_ranges, config_hash
+from .timing import measured
+
+RESULT_NAMES = (*METRIC_NAMES, "status", "t_final")
+
+
+def plan(cfg: Config) -> Grid:
+    """The sweep's grid, with every axis value range-checked as the config key it sets."""
+    grid = grid_from(cfg.sweep)
+    for i, (key, values) in enumerate(zip(grid.keys, grid.values)):
+        for v in values:
+            try:
+                validate_config(with_value(cfg, key, float(v)))
+            except FjtuneError as e:
+                raise FjtuneError(f"sweep.axes[{i}]", f"{key}={v:g}", str(e)) from None
+    if grid.seeds:
+        for key, drawn in (("plant.tau1", cfg.montecarlo.tau1), ("plant.tau2", cfg.montecarlo.tau2)):
+            if drawn is not None and key in grid.keys:
+                raise FjtuneError(f"sweep.axes[{grid.keys.index(key)}].key", key,
+                                  f"conflicts with montecarlo.{key.split('.')[1]}={drawn} (each draw would "
+                                  f"replace the axis value): sweep one or draw it")
+    longest = tau_bound(cfg, grid)
+    if cfg.sim.tau_max is not None and cfg.sim.tau_max < longest:
+        raise FjtuneError("sim.tau_max", cfg.sim.tau_max, f"must be >= every delay of the sweep ({longest})")
+    return grid
+
+
+# ---- computing --------------------------------------------------------------------------------
+
+
+def chunk_size(cfg: Config, robot: Robot, settings: SimSettings, n_samples: int) -> int:
+    """sim.chunk_size if given, else the memory budget's, evened out over the chunks it takes."""
+    if cfg.sim.chunk_size is not None:
+        return shard.round_to_devices(cfg.sim.chunk_size)
+    cap = chunk_size_for(robot, settings, False, cfg.sim.memory_budget_mb)
+    return shard.round_to_devices(math.ceil(n_samples / math.ceil(n_samples / cap)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """What is fixed before the first chunk."""
+
+    grid: Grid
+    robot: Robot
+    controller: str
+    base: SimParams  # the experiment's member
+    settings: SimSettings
+    chunk_size: int
+    hash: str
+    store: ChunkStore
+    versions: dict
+
+
+def prepare(cfg: Config) -> Prepared:
+    grid = plan(cfg)
+    problem = problem_from(cfg)
+    robot, controller, base, settings = problem.robot, problem.controller, problem.params, problem.settings
+    if cfg.sim.tau_max is None:  # the buffer must hold the sweep's longest delay
+        settings = dataclasses.replace(settings, tau_max=tau_bound(cfg, grid))
+    size = chunk_size(cfg, robot, settings, grid.n_samples)
+    vers = versions()
+    key = config_hash(cfg, size, vers)
+    return Prepared(grid, robot, controller, base, settings, size, key, ChunkStore(Path(cfg.sweep.store) / key), vers)
+
+
+def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
+    """Samples ``r``: the gains simulated, the numbers drawn (delays included) and the engine's measures."""
+    # The short last chunk is filled with samples from the start (not copies of one): every chunk
+    # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
+    ids = np.arange(r.start, r.start + job.chunk_size) % job.grid.n_samples
+    with measured(timings, "draw_s"):
+        params = sample_params(job.base, job.grid, cfg.montecarlo, cfg.seed, ids, cfg.gains.scale)
+    with measured(timings, "engine_s", "engine_compile_s"):
+        res = simulate(job.robot, params, controller=job.controller, settings=job.settings,
+                       chunk_size=job.chunk_size, dtype=jnp.dtype(cfg.sim.precision))
+    got = {"gains": np.asarray(params.gains), **drawn_numbers(job.base, params),
+           **{m: res.metrics[m] for m in RESULT_NAMES}}
+    return {name: a[: len(r)] for name, a in got.items()}
+
+
+def compute(cfg: Config, job: Prepared, timings: dict, primary: bool) -> tuple[dict, list[int], list[int]]:
+    """(every sample's results, chunks computed, chunks reused from the store)."""
+    ranges = chunk_ranges(job.grid.n_samples, job.chunk_size)
+    chunks = enumerate(ranges)
+    if cfg.sim.progress:
+        from tqdm.auto import tqdm
+
+        chunks = tqdm(chunks, total=len(ranges), unit="chunk", desc=f"sweep {job.grid.n_samples} samples")
+    done, computed, reused = [], [], []
+    for k, r in chunks:
+        got = None if cfg.sweep.fresh else job.store.load(k, len(r))
+        if got is None:
+            got = compute_chunk(cfg, job, r, timings)
+            if primary:
+                job.store.save(k, got)
+            computed.append(k)
+        else:
+            reused.append(k)
+        done.append(got)
+    return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused

@@ -1,0 +1,70 @@
+"""``python -m fjtune check``: Theorem 3.1's chain for one configured closed loop.
+
+:func:`validate` rejects bad input before anything is written; :func:`main` computes the
+certificate (:func:`fjtune.theory.certificate.certificate`), prints its table and writes
+``check.json``. With ``montecarlo.draw`` the plant checked is that draw.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config, params_from, require_choice, require_positive
+from ..config import validate as validate_config
+from ..errors import FjtuneError
+from ..io import write_json
+from ..theory.bounds import H_BOUNDS, check_h_bounds, min_time_points
+from ..theory.certificate import CHECK_MODES, certificate, certificate_table
+from ..theory.chain import CONSTANT_NAMES, DELTA_MODES
+
+
+def _at_least(key: str, v, lo: int) -> None:
+    if not (isinstance(v, int) and v >= lo):
+        raise FjtuneError(key, v, f"must be an integer >= {lo}")
+
+
+def validate(cfg: Config) -> None:
+    """Every bad input of the verb as one FjtuneError (called before any directory exists)."""
+    validate_config(cfg)  # the gains must be positive: the theorem divides by them
+    c = cfg.check
+    require_choice("check.mode", c.mode, CHECK_MODES)
+    require_choice("check.delta_mode", c.delta_mode, DELTA_MODES)
+    for name in CONSTANT_NAMES:
+        require_positive(f"check.constants.{name}", getattr(c.constants, name))
+    for key, lo in (("search_steps", 1), ("search_starts", 1), ("search_time_grid", 2),
+                    ("time_grid", 16), ("q_grid", 3)):
+        _at_least(f"check.{key}", getattr(c, key), lo)
+    if c.q_grid % 2 == 0:
+        raise FjtuneError("check.q_grid", c.q_grid, "must be odd (the grid then holds q = 0 and +-pi)")
+    require_positive("check.margin", c.margin)
+    if c.horizon is not None:
+        require_positive("check.horizon", c.horizon)
+    params = params_from(cfg)
+    if c.tau_bar is not None:
+        if len(c.tau_bar) != 2:
+            raise FjtuneError("check.tau_bar", list(c.tau_bar),
+                              "delay bounds missing: give [tau1_bar, tau2_bar] (or null for the configured delays)")
+        for i, (t, tau) in enumerate(zip(c.tau_bar, np.asarray(params.plant.tau))):
+            if not (math.isfinite(t) and t >= tau):
+                raise FjtuneError(f"check.tau_bar[{i}]", t, f"must be finite and >= plant.tau{i + 1}={tau:g}")
+    need = min_time_points(params, c.horizon)
+    if c.time_grid < need:
+        raise FjtuneError("check.time_grid", c.time_grid,
+                          f"must be >= {need} to resolve the fastest sinusoid over the window "
+                          "(or shorten check.horizon)")
+    robot = cfg.plant.robot
+    if robot not in H_BOUNDS:
+        raise FjtuneError("plant.robot", robot,
+                          f"no A6 bound functions in fjtune.theory.bounds.H_BOUNDS (have {', '.join(H_BOUNDS)})")
+    check_h_bounds(robot, H_BOUNDS[robot])
+
+
+def main(cfg: Config, outdir: Path) -> dict:
+    validate(cfg)
+    rep = certificate(cfg)
+    write_json(Path(outdir) / "check.json", rep)
+    print(certificate_table(rep))
+    return rep
