@@ -1,4 +1,7 @@
-"""fjtune is imported before any test module imports jax, so the tests run with its defaults:
-float64 and one XLA CPU device per core (batches split over them)."""
+"""The tests run with the command line's JAX settings (fjtune.configure(), before any JAX
+computation): float64, one XLA CPU device per core (batches split over them), the compilation
+cache in .cache/jax."""
 
-import fjtune  # noqa: F401
+import fjtune
+
+fjtune.configure()

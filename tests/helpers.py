@@ -1,4 +1,4 @@
-"""Shared test helpers: composing configs like the CLI, the references, running the CLI."""
+"""Shared test helpers: configs as the CLI composes them, the references, running the CLI."""
 import json
 import os
 import subprocess
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fjtune  # noqa: F401  (enables float64)
+import fjtune
 
 REPO = Path(__file__).resolve().parent.parent
 REFERENCE = REPO.parent / "shared" / "reference"
@@ -25,9 +25,7 @@ CASES = {
 
 def compose(experiment: str, *overrides: str):
     """Validated Config for an experiment, as the CLI would compose it."""
-    from fjtune.cli import compose_jobs
-
-    return compose_jobs("simulate", [f"+experiment={experiment}", *overrides])[0][0]
+    return fjtune.load(experiment, *overrides).config
 
 
 def reference(stem: str):

@@ -21,6 +21,9 @@ BAD = [
     ("gains.k7=1", "gains.k7"),
     ("nonsense=1", "nonsense"),
     ("gains.k1=abc", "gains.k1"),
+    ("gains.scale=-2", "gains.scale"),
+    ("montecarlo.draw=-1", "montecarlo.draw"),
+    ("montecarlo.amp_factor=[1.5,0.5]", "montecarlo.amp_factor"),
 ]
 
 

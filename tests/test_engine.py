@@ -4,16 +4,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fjtune.config import build
-from fjtune.sim.metrics import OK, summarize
+from fjtune import Status, load
+from fjtune.sim.metrics import summarize
 from fjtune.sim.problem import broadcast, stack
 from fjtune.sim.simulate import simulate
 
-from helpers import CASES, compose, reference
+from helpers import CASES, reference
+
+
+def build(experiment, *overrides):
+    """(robot, controller, one member, settings) of a configured experiment."""
+    p = load(experiment, *overrides)
+    return p.robot, p.controller, p.params, p.settings
 
 
 def _run(experiment, *overrides, trajectories=True):
-    robot, controller, params, settings = build(compose(experiment, *overrides))
+    robot, controller, params, settings = build(experiment, *overrides)
     res = simulate(robot, broadcast(params, 1), controller=controller, settings=settings,
                    trajectories=trajectories)
     return res, settings
@@ -32,7 +38,7 @@ def test_five_cases_match_reference(experiment):
     """Default dt = 1 ms over the full 20 s: q1 within 1e-6 rad (target 1e-5), measures 0.5 %."""
     ref = reference(CASES[experiment])
     res, settings = _run(experiment)
-    assert res.metrics["status"][0] == OK
+    assert res.metrics["status"][0] == Status.OK
     assert _max_q1_error(res, settings, ref) < 1e-6
     m = ref["metrics"]
     if experiment != "single_link_nominal":  # there the error is ~1e-10: reference accuracy
@@ -73,7 +79,7 @@ SHORT = "sim.t_end=2"
 
 def _members(variations):
     """Single-member params of two_link, varied per dict (keys: gains, tau, scales)."""
-    robot, controller, params, settings = build(compose("two_link", SHORT))
+    robot, controller, params, settings = build("two_link", SHORT)
     out = []
     for v in variations:
         p = params
@@ -113,7 +119,7 @@ def test_diverging_member_is_flagged_and_others_unchanged():
     batch, singles = _batch_and_singles([
         {}, {"gains": [2.0, 10.0, 20.0, 30.0, 40.0, 6000.0]}, {"tau": [0.5, 1.0]}, {"scales": [0, 0, 0]},
     ])
-    assert batch["status"][1] != OK and np.all(batch["status"][[0, 2, 3]] == OK)
+    assert batch["status"][1] != Status.OK and np.all(batch["status"][[0, 2, 3]] == Status.OK)
     _assert_same(batch, singles)
     stats = summarize(batch)
     assert stats["failures"] == 1 and np.isfinite(stats["rms_error_mean"])
@@ -134,7 +140,7 @@ def test_delay_off_the_grid_matches_finer_grid():
 def test_float32_is_safe_for_the_measures():
     """float32 (sim.precision=float32) stays within the 1e-5 rad target and 0.5 % on the measures."""
     ref = reference("E42")
-    robot, controller, params, settings = build(compose("two_link"))
+    robot, controller, params, settings = build("two_link")
     res = simulate(robot, broadcast(params, 1), controller=controller, settings=settings,
                    trajectories=True, dtype=jnp.float32)
     assert res.trajectories["q1"].dtype == np.float32

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from matplotlib.contour import ContourSet
 
-import fjtune  # noqa: F401  (float64, compilation cache)
-from fjtune.cli import compose_jobs
-from fjtune.report import run as report
+import fjtune
+from fjtune.config import jobs
+from fjtune.report import curated as report
 from fjtune.report import theory_figures
 from fjtune.sim.problem import GAIN_NAMES
 from fjtune.study.theory_columns import theory_columns, with_theory
@@ -27,7 +27,7 @@ FAST_THEORY = "check.time_grid=256"
 
 @pytest.fixture(scope="module")
 def cfg():
-    return compose_jobs("sweep", ["+experiment=single_link", FAST_THEORY])[0][0]
+    return fjtune.load("single_link", FAST_THEORY).config
 
 
 def test_theory_columns_match_certify(cfg):
@@ -99,7 +99,8 @@ def test_bounded_fraction_map():
 
 
 def test_report_composes_without_experiment():
-    (c, out), = compose_jobs("report", [])
+    (job,) = jobs([], verb="report", experiment_required=False)
+    c, out = job.config, job.outdir
     assert c.name == "report" and "report" in str(out)
 
 

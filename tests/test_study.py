@@ -19,16 +19,15 @@ import jax
 import numpy as np
 import pytest
 
-from fjtune.cli import compose_jobs, main
-from fjtune.config import build
-from fjtune.experiments import names
+import fjtune
+from fjtune.cli import main
+from fjtune.config import AxisConfig, SweepConfig, compose, names
+from fjtune.sim.montecarlo import draw
 from fjtune.sim.problem import GAIN_NAMES, stack
 from fjtune.sim.simulate import simulate
-from fjtune.study import run as sweep_verb
-from fjtune.study.config import AxisConfig, SweepConfig
 from fjtune.study.grid import grid_from
-from fjtune.study.montecarlo import draw
 from fjtune.study.samples import sample_params
+from fjtune.verbs import sweep as sweep_verb
 
 REPO = Path(__file__).resolve().parent.parent
 SCALES = [0.5, 1.0, 2.0, 300.0]  # 300: gains far too high for dt = 1 ms, the loop must fail
@@ -39,8 +38,16 @@ MEASURES = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque")
 
 
 def config(*overrides):
-    (cfg, _), = compose_jobs("sweep", [*TINY, *overrides])
+    """The tiny sweep's config, as ``python -m fjtune sweep`` composes and checks it."""
+    (cfg,) = compose([*TINY, *overrides], verb="sweep")
+    sweep_verb.validate(cfg)
     return cfg
+
+
+def build(cfg):
+    """(robot, controller, one member, settings) of a config."""
+    p = fjtune.config.problem_from(cfg)
+    return p.robot, p.controller, p.params, p.settings
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -58,7 +65,7 @@ def swept(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sweep")
     cfg = config(f"sweep.store={tmp / 'store'}")
     out = tmp / "run"
-    return cfg, out, sweep_verb.run(cfg, out)
+    return cfg, out, sweep_verb.main(cfg, out)
 
 
 # ---- grid ------------------------------------------------------------------------------------
@@ -154,10 +161,36 @@ def test_run_directory_has_tables_record_and_figures(swept):
     assert rec["chunks"] == {"size": 8, "count": 2, "computed": [0, 1], "reused": []}
 
 
+def test_samples_csv_has_every_drawn_number_and_a_sample_replays_bit_for_bit(swept, tmp_path, monkeypatch):
+    """``simulate montecarlo.draw=SEED`` at a sample's axis value is that sample: the plant of
+    samples.csv's drawn columns, and the same measures to the last bit."""
+    cfg, out, _ = swept
+    monkeypatch.setattr(sys, "argv", list(sys.argv))  # the CLI hands its own argv to Hydra
+    rows = read_csv(out / "samples.csv")
+    drawn = [k for k in rows[0] if k.rsplit("_", 1)[0] in ("pert_amp", "pert_freq", "pert_phase", "dist_coef",
+                                                         "init_offset")]
+    assert len(drawn) == 3 * 5 + 7 + 1  # single_link: 5 perturbed parameters, 7 coefficients, 1 joint
+    base = fjtune.load("single_link", "sim.t_end=0.2").params
+    for i in (2, 7, 9):  # gains.scale 0.5, 1 and 2; in 2 and 7 a batch of one differs in the last bits
+        r = rows[i]
+        replay = ["sim.t_end=0.2", f"gains.scale={r['gains.scale']}", f"montecarlo.draw={r['seed']}"]
+        p = fjtune.load("single_link", *replay).params
+        plant = {f"{name}_{j}": v for name in ("pert_amp", "pert_freq", "pert_phase", "dist_coef")
+                 for j, v in enumerate(np.asarray(getattr(p.plant, name)))}
+        plant["init_offset_0"] = float(p.x0[0] - base.x0[0])
+        assert {k: float(r[k]) for k in drawn} == plant
+        assert [float(r["tau1"]), float(r["tau2"])] == np.asarray(p.plant.tau).tolist()
+        run = tmp_path / f"replay{i}"
+        main(["simulate", "+experiment=single_link", *replay, f"hydra.run.dir={run}"])
+        m = json.loads((run / "metrics.json").read_text())
+        assert {k: m[k] for k in MEASURES} == {k: float(r[k]) for k in MEASURES} and m["status"] == r["status"]
+        assert m["parameters"]["montecarlo"]["draw"] == int(r["seed"])
+
+
 def test_two_axis_grid_gets_a_heat_map(tmp_path):
     cfg = config("sweep.axes=[{key:gains.k2,values:[5,20]},{key:gains.k4,values:[30,120]}]",
                  f"sweep.store={tmp_path / 'store'}")
-    sweep_verb.run(cfg, tmp_path / "run")
+    sweep_verb.main(cfg, tmp_path / "run")
     assert (tmp_path / "run" / "bound_heatmap.png").stat().st_size > 0
     points = read_csv(tmp_path / "run" / "summary.csv")
     assert [(float(p["gains.k2"]), float(p["gains.k4"])) for p in points] == [(5, 30), (5, 120), (20, 30), (20, 120)]
@@ -169,7 +202,7 @@ def test_resume_recomputes_only_the_missing_chunk(swept, tmp_path):
     kept = store / "chunk_00000.npz"
     stamp = kept.stat().st_mtime_ns
     (store / "chunk_00001.npz").unlink()  # as if interrupted during the second chunk
-    again = sweep_verb.run(cfg, tmp_path / "rerun")
+    again = sweep_verb.main(cfg, tmp_path / "rerun")
     assert again["hash"] == record["hash"]
     assert again["chunks"]["computed"] == [1] and again["chunks"]["reused"] == [0]
     assert kept.stat().st_mtime_ns == stamp
@@ -178,18 +211,19 @@ def test_resume_recomputes_only_the_missing_chunk(swept, tmp_path):
 
 def test_fresh_recomputes_and_other_configs_keep_their_own_store(swept, tmp_path):
     cfg, out, record = swept
-    fresh = sweep_verb.run(config(f"sweep.store={cfg.sweep.store}", "sweep.fresh=true"), tmp_path / "fresh")
+    fresh = sweep_verb.main(config(f"sweep.store={cfg.sweep.store}", "sweep.fresh=true"), tmp_path / "fresh")
     assert fresh["hash"] == record["hash"] and fresh["chunks"]["computed"] == [0, 1]
-    other = sweep_verb.run(config(f"sweep.store={cfg.sweep.store}", "gains.k1=3"), tmp_path / "other")
+    other = sweep_verb.main(config(f"sweep.store={cfg.sweep.store}", "gains.k1=3"), tmp_path / "other")
     assert other["hash"] != record["hash"] and other["store"] != record["store"]
     assert (tmp_path / "fresh" / "samples.csv").read_text() == (out / "samples.csv").read_text()
 
 
 @pytest.mark.parametrize("experiment", names())
 def test_every_experiment_has_a_default_sweep(experiment):
-    (cfg, _), = compose_jobs("sweep", [f"+experiment={experiment}"])
+    (cfg,) = compose([f"+experiment={experiment}"], verb="sweep")
+    sweep_verb.validate(cfg)
     assert grid_from(cfg.sweep).n_samples > 0
-    compose_jobs("simulate", [f"+experiment={experiment}"])  # the sweep group leaves other verbs be
+    fjtune.load(experiment)  # the sweep group leaves other verbs be
 
 
 # ---- command line: multirun, launchers, bad input ----------------------------------------------

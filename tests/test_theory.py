@@ -12,10 +12,13 @@ import numpy as np
 import pytest
 from helpers import run_cli
 
+import fjtune
+
 from fjtune.errors import FjtuneError
 from fjtune.theory import (CONSTANT_NAMES, HBounds, bounds_from_config, certify, check_h_bounds,
                            evaluate, k02_interval, sequential_gains)
-from fjtune.theory.run import run, validate
+from fjtune.verbs.check import main as run
+from fjtune.verbs.check import validate
 
 PAPER_GAINS = np.array([2.0, 10.0, 20.0, 40.0, 60.0, 80.0])  # Example 4.1
 # A certified point of Example 4.1 (printed deltas), found by check.mode=min_gains_joint (seed 0).
@@ -28,9 +31,9 @@ CERTIFIED_CONSTANTS = np.array([
 
 def compose(experiment: str, *overrides: str):
     """A validated Config as ``python -m fjtune check`` composes it (the verb's validate too)."""
-    from fjtune.cli import compose_jobs
-
-    return compose_jobs("check", [f"+experiment={experiment}", *overrides])[0][0]
+    cfg = fjtune.load(experiment, *overrides).config
+    validate(cfg)
+    return cfg
 
 
 @pytest.fixture(scope="module")

@@ -14,13 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import fjtune  # noqa: F401  (float64)
-from fjtune.cli import compose_jobs, main
-from fjtune.config import build
+import fjtune
+from fjtune.cli import main
 from fjtune.control import CONTROLLERS
 from fjtune.sim.integrate import ClosedLoop
+from fjtune.sim.montecarlo import draw
 from fjtune.sim.problem import GAIN_NAMES
-from fjtune.study.montecarlo import draw
 from fjtune.tune import TuneConfig, tune
 from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
@@ -31,9 +30,9 @@ TRAIN = 4
 
 
 def setup(overrides=()):
-    (c, _), = compose_jobs("tune", SHORT + list(overrides))
-    robot, kind, base, settings = build(c)
-    return c, robot, kind, base, settings, draw(base, c.montecarlo, c.seed, np.arange(TRAIN))
+    p = fjtune.load("two_link", *SHORT[1:], *overrides)  # SHORT[0] is +experiment=two_link
+    c, base = p.config, p.params
+    return c, p.robot, p.controller, base, p.settings, draw(base, c.montecarlo, c.seed, np.arange(TRAIN))
 
 
 # ---- gradients ---------------------------------------------------------------------------

@@ -1,0 +1,254 @@
+"""The public entry: ``fjtune.load``, ``fjtune.simulate`` on a Problem, ``fjtune.configure``, an
+import without side effects, ``gains.scale`` wherever gains are read, and the CLI's help.
+
+Simulations are two_link over 0.2 s (one small compiled program); the subprocesses only import
+and compose, or simulate that program.
+"""
+
+from __future__ import annotations
+
+import builtins
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import fjtune
+from fjtune import FjtuneError, Problem, Status
+from fjtune.config import gains_of
+from fjtune.sim.problem import GAIN_NAMES, broadcast
+from fjtune.study.grid import grid_from
+from fjtune.study.samples import sample_params
+
+from helpers import REPO, run_cli
+
+SHORT = "sim.t_end=0.2"
+PAPER_TWO_LINK = np.array([2.0, 10.0, 20.0, 30.0, 40.0, 60.0])
+
+
+def python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``python -c code`` from the repository, with an environment free of JAX and XLA settings."""
+    clean = {k: v for k, v in os.environ.items() if not k.startswith(("XLA_", "JAX_", "FJTUNE_"))}
+    return subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**clean, **(env or {})},
+                          capture_output=True, text=True, timeout=300)
+
+
+# ---- load -------------------------------------------------------------------------------------
+
+
+def test_load_gives_a_frozen_problem_of_the_experiment():
+    p = fjtune.load("two_link", SHORT)
+    assert isinstance(p, Problem) and p.robot is fjtune.TWO_LINK and p.controller == "observer"
+    np.testing.assert_array_equal(np.asarray(p.params.gains), PAPER_TWO_LINK)
+    assert p.params.gains.shape == (6,) and p.params.gains.dtype == np.float64
+    assert p.settings.t_end == 0.2 and p.config.name == "two_link" and p.config.sim.t_end == 0.2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.controller = "difference"
+    batch = p.batch(3)
+    assert batch.gains.shape == (3, 6) and np.all(np.asarray(batch.gains) == PAPER_TWO_LINK)
+    assert fjtune.load("two_link_diff").controller == "difference"
+
+
+@pytest.mark.parametrize("experiment,overrides,key", [
+    ("two_link", ["gains.k1=-1"], "gains.k1"),
+    ("two_link", ["gains.scale=0"], "gains.scale"),
+    ("two_link", ["gains.k9=1"], "gains.k9"),
+    ("two_link", ["sim.precision=float16"], "sim.precision"),
+    ("two_link", ["montecarlo.draw=-3"], "montecarlo.draw"),
+    ("two_link", ["montecarlo.tau1=[2.0,1.0]"], "montecarlo.tau1"),
+    ("two_link", ["montecarlo.tau2=[0.5,3.0]", "montecarlo.draw=0", "sim.tau_max=2"], "sim.tau_max"),
+    ("three_link", [], "experiment"),
+    ("+experiment=two_link", [], "experiment"),
+])
+def test_load_refuses_bad_input_in_one_line(experiment, overrides, key):
+    with pytest.raises(FjtuneError) as e:
+        fjtune.load(experiment, *overrides)
+    assert e.value.key == key and "\n" not in str(e.value), str(e.value)
+
+
+def test_load_leaves_no_hydra_state_and_touches_no_file(tmp_path, monkeypatch):
+    """A read-only checkout: no directory made, no file opened for writing, from a read-only cwd."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    attempts = []
+
+    def refuse(*args, **kwargs):
+        attempts.append(args)
+        raise PermissionError("read-only checkout")
+
+    real_open = builtins.open
+
+    def read_only_open(file, mode="r", *args, **kwargs):
+        if any(c in mode for c in "wax+"):
+            refuse(file, mode)
+        return real_open(file, mode, *args, **kwargs)
+
+    runs = REPO / "results" / "runs"
+    before = sorted(runs.rglob("*")) if runs.exists() else None
+    cwd = tmp_path / "ro"
+    cwd.mkdir()
+    cwd.chmod(0o555)
+    monkeypatch.chdir(cwd)
+    for target, name in ((os, "makedirs"), (os, "mkdir"), (pathlib.Path, "mkdir")):
+        monkeypatch.setattr(target, name, refuse)
+    monkeypatch.setattr(builtins, "open", read_only_open)
+    p = fjtune.load("two_link", SHORT, "gains.scale=2")
+    monkeypatch.undo()
+    assert not attempts and p.config.gains.scale == 2
+    assert list(cwd.iterdir()) == []
+    assert (sorted(runs.rglob("*")) if runs.exists() else None) == before
+    assert not GlobalHydra.instance().is_initialized() and not HydraConfig.initialized()
+
+
+# ---- simulate on a Problem ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return fjtune.load("two_link", SHORT)
+
+
+def test_simulate_a_problem_is_simulate_of_its_parts(problem):
+    res = fjtune.simulate(problem)
+    parts = fjtune.simulate(problem.robot, broadcast(problem.params, 1), controller=problem.controller,
+                            settings=problem.settings)
+    assert res.metrics["rms_error"].shape == (1,) and Status.is_ok(res.metrics["status"]).all()
+    for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "status", "t_final"):
+        np.testing.assert_array_equal(res.metrics[k], parts.metrics[k], err_msg=k)
+
+
+def test_simulate_keywords_override_the_problem(problem):
+    shorter = dataclasses.replace(problem.settings, t_end=0.1)
+    batch = problem.batch(2)
+    res = fjtune.simulate(problem, batch.replace(gains=batch.gains * np.array([[1.0], [2.0]])), settings=shorter)
+    np.testing.assert_array_equal(res.metrics["t_final"], [0.1, 0.1])
+    assert res.metrics["rms_error"][0] != res.metrics["rms_error"][1]
+    with pytest.raises(FjtuneError, match="params"):
+        fjtune.simulate(problem.robot)
+
+
+# ---- gains.scale wherever gains are read -------------------------------------------------------
+
+
+def test_gains_scale_multiplies_the_gains_of_load_tune_and_check():
+    scaled = fjtune.load("two_link", SHORT, "gains.scale=2")
+    np.testing.assert_array_equal(np.asarray(scaled.params.gains), 2 * PAPER_TWO_LINK)
+    np.testing.assert_array_equal(gains_of(scaled.config), 2 * PAPER_TWO_LINK)
+    # tune starts from the scaled gains: a box around the paper's gains misses them
+    from fjtune.verbs import tune as tune_verb
+
+    box = [f"tune.lower={(PAPER_TWO_LINK / 1.5).tolist()}", f"tune.upper={(PAPER_TWO_LINK * 1.5).tolist()}"]
+    tune_verb.validate(fjtune.load("two_link", *box).config)
+    with pytest.raises(FjtuneError, match="tune.start"):
+        tune_verb.validate(fjtune.load("two_link", "gains.scale=2", *box).config)
+    # check: Theorem 3.1's record is at the scaled gains
+    from fjtune.theory.certificate import certificate
+
+    rec = certificate(fjtune.load("single_link", "gains.scale=3").config)
+    assert rec["gains"] == {g: 3 * v for g, v in zip(GAIN_NAMES, [2.0, 10.0, 20.0, 40.0, 60.0, 80.0])}
+
+
+def test_a_sweep_axis_composes_with_gains_scale():
+    """Axes are config keys: gains.k2=5 at gains.scale=2 simulates k2 = 10; the gains.scale axis
+    multiplies on top of the config's scale."""
+    for axis, value, expect in (("gains.k2", 5.0, np.array([4.0, 10.0, 40.0, 60.0, 80.0, 120.0])),
+                                ("gains.scale", 1.5, 3 * PAPER_TWO_LINK)):
+        cfg = fjtune.load("two_link", SHORT, "gains.scale=2", "sweep.seeds=0",
+                          f"sweep.axes=[{{key:{axis},values:[{value}]}}]").config
+        grid = grid_from(cfg.sweep)
+        p = fjtune.config.problem_from(cfg)
+        got = sample_params(p.params, grid, cfg.montecarlo, cfg.seed, np.arange(1), cfg.gains.scale)
+        np.testing.assert_array_equal(np.asarray(got.gains[0]), expect, err_msg=axis)
+
+
+# ---- configure and a side-effect-free import -----------------------------------------------------
+
+
+def test_import_changes_no_environment_or_jax_option():
+    code = ("import json, os, jax\n"
+            "state = lambda: [os.environ.get('XLA_FLAGS'), jax.config.jax_enable_x64, "
+            "jax.config.jax_compilation_cache_dir, jax.config.jax_num_cpu_devices]\n"
+            "before = state()\n"
+            "import fjtune, fjtune.cli, fjtune.verbs.sweep, fjtune.verbs.tune, fjtune.report.curated\n"
+            "print(json.dumps([before, state(), jax.device_count()]))")
+    r = python(code)
+    assert r.returncode == 0, r.stderr
+    before, after, devices = json.loads(r.stdout)
+    assert after == before == [None, False, None, -1] and devices == 1
+
+
+def test_configure_sets_what_the_command_line_runs_with():
+    code = ("import fjtune, jax; fjtune.configure(); "
+            "print(jax.device_count(), jax.config.jax_enable_x64, jax.config.jax_compilation_cache_dir)")
+    r = python(code, env={"FJTUNE_CPU_DEVICES": "3"})
+    assert r.returncode == 0, r.stderr
+    n, x64, cache = r.stdout.split()
+    assert (n, x64, cache) == ("3", "True", str(REPO / ".cache" / "jax"))
+    flagged = python(code, env={"FJTUNE_CPU_DEVICES": "3", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    assert flagged.stdout.split()[0] == "2", flagged.stderr  # a count in XLA_FLAGS wins
+    bad = python("import fjtune; fjtune.configure()", env={"FJTUNE_CPU_DEVICES": "zero"})
+    assert bad.returncode == 1 and "FjtuneError: FJTUNE_CPU_DEVICES='zero'" in bad.stderr
+    cli = run_cli("simulate", "+experiment=two_link", env={"FJTUNE_CPU_DEVICES": "0"})
+    assert cli.returncode == 2 and cli.stderr.strip().splitlines() == [
+        "fjtune: error: FJTUNE_CPU_DEVICES='0': the CPU device count must be an integer >= 1"]
+
+
+def test_configure_after_jax_started_accepts_only_the_same_count():
+    jax.numpy.zeros(1).block_until_ready()  # backends are up
+    fjtune.configure()  # the count they have: harmless
+    with pytest.raises(FjtuneError, match="already runs with"):
+        fjtune.configure(devices=jax.device_count() + 1)
+
+
+def test_load_and_simulate_compute_in_float64_without_configure(problem):
+    """A library user who never configures: float64 numbers, JAX's x64 option left off."""
+    code = ("import fjtune, jax; p = fjtune.load('two_link', 'sim.t_end=0.2'); r = fjtune.simulate(p)\n"
+            "print(p.params.gains.dtype, r.metrics['rms_error'].dtype, jax.config.jax_enable_x64, "
+            "repr(float(r.metrics['rms_error'][0])))")
+    r = python(code)
+    assert r.returncode == 0, r.stderr
+    gains_dtype, rms_dtype, x64, rms = r.stdout.split()
+    assert (gains_dtype, rms_dtype, x64) == ("float64", "float64", "False")
+    mine = float(fjtune.simulate(problem).metrics["rms_error"][0])
+    assert abs(float(rms) - mine) <= 1e-12 * mine  # float32 would be ~1e-7 off
+
+
+# ---- the command line's help ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("args", [["--help"], ["-h"], []])
+def test_help_lists_the_five_verbs_and_exits_0(args):
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("usage: python -m fjtune")
+    for verb in ("simulate", "sweep", "check", "tune", "report"):
+        assert any(line.split()[:1] == [verb] for line in r.stdout.splitlines()), verb
+
+
+def test_verb_help_is_hydras_and_an_unknown_verb_one_line_exit_2():
+    r = run_cli("simulate", "--help")
+    assert r.returncode == 0 and "== Config ==" in r.stdout, r.stderr
+    r = run_cli("simulat", "+experiment=two_link")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "simulate" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_simulate_metrics_json_keeps_only_what_the_run_used(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("simulate", "+experiment=two_link", SHORT, "gains.scale=2", f"hydra.run.dir={out}")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["experiment"] == "two_link" and m["versions"]["fjtune"] and m["versions"]["jax"] == jax.__version__
+    assert set(m["parameters"]) == {"name", "plant", "gains", "uncertainty", "init", "reference", "controller",
+                                    "sim", "seed"}
+    assert m["parameters"]["gains"]["scale"] == 2.0 and m["parameters"]["sim"]["t_end"] == 0.2
+    direct = fjtune.simulate(fjtune.load("two_link", SHORT, "gains.scale=2"), fjtune.load(
+        "two_link", SHORT, "gains.scale=2").batch(2 * jax.device_count()))
+    assert m["rms_error"] == float(direct.metrics["rms_error"][0])
