@@ -32,17 +32,16 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from fjtune.cli import compose_jobs
-    from fjtune.config import build
-    from fjtune.sim.problem import broadcast
+    import fjtune
+    from fjtune.sim.montecarlo import draw
     from fjtune.sim.simulate import simulate
-    from fjtune.study.montecarlo import draw
 
-    cfg = compose_jobs("simulate", ["+experiment=two_link", f"sim.t_end={t_end}"])[0][0]
-    robot, controller, params, settings = build(cfg)
+    problem = fjtune.load("two_link", f"sim.t_end={t_end}")
+    cfg, robot, controller, params, settings = (problem.config, problem.robot, problem.controller, problem.params,
+                                                problem.settings)
     if members == "gains":  # distinct gains, one perturbation: one time signature
         rng = jax.random.uniform(jax.random.PRNGKey(0), (batch,), minval=0.8, maxval=1.2)
-        batch_params = broadcast(params, batch)
+        batch_params = problem.batch(batch)
         batch_params = batch_params.replace(gains=batch_params.gains * rng[:, None])
     else:  # Monte-Carlo draws: every member's perturbation its own
         batch_params = draw(params, cfg.montecarlo, cfg.seed, np.arange(batch))
@@ -55,7 +54,7 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     run = time.perf_counter() - t0
     steps = batch * settings.n_steps
     return {"batch": batch, "members": members, "run_s": run, "compile_s": first - run, "steps_per_s": steps / run,
-            "peak_rss_mb": _peak_rss_mb(), "ok": int((res.metrics["status"] == 0).sum())}
+            "peak_rss_mb": _peak_rss_mb(), "ok": int(fjtune.Status.is_ok(res.metrics["status"]).sum())}
 
 
 def baseline(t_end: float) -> dict:
@@ -66,12 +65,11 @@ def baseline(t_end: float) -> dict:
     sys.path.insert(0, str(HERE))
     from numba_baseline import simulate_one
 
-    from fjtune.cli import compose_jobs
-    from fjtune.config import build
+    import fjtune
     from fjtune.model.reference import reference_sample
 
-    cfg = compose_jobs("simulate", ["+experiment=two_link", f"sim.t_end={t_end}"])[0][0]
-    robot, _, p, s = build(cfg)
+    problem = fjtune.load("two_link", f"sim.t_end={t_end}")
+    robot, p, s = problem.robot, problem.params, problem.settings
     t0 = time.perf_counter()
     sample = jax.jit(jax.vmap(lambda t: reference_sample(robot.plant, p.ref, p.plant.theta0, t)))
 
@@ -96,6 +94,9 @@ def baseline(t_end: float) -> dict:
 
 
 def main() -> None:
+    import fjtune
+
+    fjtune.configure()  # the command line's settings: one CPU device per core, float64, .cache/jax
     ap = argparse.ArgumentParser()
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 256, 1024, 4096])
     ap.add_argument("--t-end", type=float, default=20.0)

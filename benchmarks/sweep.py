@@ -37,6 +37,11 @@ def sweep(args, devices: int) -> tuple[float, dict]:
 
 
 def main() -> None:
+    import fjtune
+
+    # This process only launches the command line (which configures itself); configuring it
+    # too keeps every benchmark's setup the same, and changes nothing the children inherit.
+    fjtune.configure()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10_000)
     ap.add_argument("--t-end", type=float, default=20.0)

@@ -73,14 +73,14 @@ def _rss_mb() -> float:
 def _problem(batch: int, t_end: float, extra=()):
     import numpy as np
 
-    from fjtune.cli import compose_jobs
-    from fjtune.config import build
+    import fjtune
     from fjtune.control import CONTROLLERS
     from fjtune.sim.integrate import ClosedLoop
-    from fjtune.study.montecarlo import draw
+    from fjtune.sim.montecarlo import draw
 
-    cfg = compose_jobs("tune", ["+experiment=two_link", f"sim.t_end={t_end}", *extra])[0][0]
-    robot, kind, base, settings = build(cfg)
+    problem = fjtune.load("two_link", f"sim.t_end={t_end}", *extra)
+    cfg, robot, kind, base, settings = (problem.config, problem.robot, problem.controller, problem.params,
+                                        problem.settings)
     params = draw(base, cfg.montecarlo, cfg.seed, np.arange(batch))
     return cfg, robot, kind, base, settings, ClosedLoop(robot.plant, CONTROLLERS[kind], settings), params
 
@@ -150,11 +150,12 @@ def tuning(a) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
+    from fjtune.sim.montecarlo import draw
     from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import simulate
-    from fjtune.study.montecarlo import draw
+    from fjtune.sim.status import Status
     from fjtune.tune import objective, tune
-    from fjtune.tune.run import heldout_runs
+    from fjtune.tune.evaluation import heldout_runs
 
     cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
@@ -189,7 +190,7 @@ def tuning(a) -> dict:
     random_s = time.perf_counter() - t0
     per_candidate = lambda a: jnp.asarray(a).reshape(n_cand, B)
     costs = jax.vmap(lambda e, u, ok: objective.cost(res.objective, e, u, ok))(
-        per_candidate(m["rms_error"]), per_candidate(m["rms_torque"]), per_candidate(m["status"] == 0))
+        per_candidate(m["rms_error"]), per_candidate(m["rms_torque"]), per_candidate(Status.is_ok(m["status"])))
     best = int(np.argmin(costs))
     gains = {"paper": res.start, "tuned": res.gains, "random": cands[best]}
     heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
@@ -207,9 +208,9 @@ def tradeoff(a) -> dict:
 
     import numpy as np
 
-    from fjtune.study.montecarlo import draw
+    from fjtune.sim.montecarlo import draw
     from fjtune.tune import tune
-    from fjtune.tune.run import heldout_runs
+    from fjtune.tune.evaluation import heldout_runs
 
     cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
@@ -253,6 +254,9 @@ HEADER = (f"  {'':<28}{'run s':>9}{'cpu s':>8}{'compile s':>11}{'peak MB':>10}{'
 
 
 def main() -> None:
+    import fjtune
+
+    fjtune.configure()  # the command line's settings: one CPU device per core, float64, .cache/jax
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--parts", nargs="*", default=list(PARTS), choices=PARTS)
     ap.add_argument("--batch", type=int, default=256)
