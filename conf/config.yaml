@@ -1,5 +1,5 @@
 # fjtune's root config. Select an experiment with +experiment=NAME; every key below is typed
-# and range-checked by the structured schema in fjtune/config.py.
+# by the structured schema in fjtune/config/schema.py and range-checked (fjtune/config/validate.py).
 defaults:
   - fjtune_schema
   - sweep: gain_scale  # sweeps/sweep/*.yaml; an experiment may pick another, sweep=NAME wins
@@ -15,8 +15,8 @@ hydra:
     subdir: ${hydra:job.num}
   job:
     chdir: false
-  # The sweep specs live in the repository's sweeps/ (resolved to an absolute path by
-  # fjtune.study.config, so any working directory works).
+  # The sweep specs live in the repository's sweeps/ (resolved to an absolute path by the
+  # resolver fjtune.config.compose.register() adds, so any working directory works).
   searchpath:
     - file://${fjtune.sweeps_dir:}
   callbacks:
