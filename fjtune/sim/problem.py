@@ -71,6 +71,34 @@ class SimSettings:
         return int(round(self.tau_max / self.dt)) + 4
 
 
+@dataclasses.dataclass(frozen=True)
+class StepControl:
+    """How each member's step is chosen and how verdicts are checked (host-side policy)."""
+
+    auto: bool = True  # the accuracy step dt_max unless stability needs a smaller one
+    dt_max: float = 1e-3  # the accuracy step (meets the paper cases' 1e-5 rad)
+    safety: float = 0.8  # auto steps keep every mode inside safety x the region's boundary
+    jac_points: int = 3  # Jacobians taken along the run (besides t = 0)
+    verify: bool = False  # re-run failed, thin-margin and sampled members at smaller steps
+    refine_factor: int = 4  # each refinement divides the step by this
+    refine_levels: int = 2  # at most this many refinements (dt/4, dt/16)
+    sample_fraction: float = 0.02  # ok members re-run at random (an error bar on the numerics)
+    rtol: float = 0.01  # an ok member's ultimate bound must agree across two steps to this
+    thin_margin: float = 1.25  # members whose margin along the run is below this are verified
+
+    def __post_init__(self):
+        if not (isinstance(self.refine_factor, int) and self.refine_factor >= 2):
+            raise FjtuneError("sim.refine_factor", self.refine_factor, "must be an integer >= 2")
+        if not (isinstance(self.refine_levels, int) and self.refine_levels >= 1):
+            raise FjtuneError("sim.refine_levels", self.refine_levels, "must be an integer >= 1")
+        if not 0 <= self.sample_fraction <= 1:
+            raise FjtuneError("sim.verify_fraction", self.sample_fraction, "must be in [0, 1]")
+        if not (math.isfinite(self.rtol) and self.rtol > 0):
+            raise FjtuneError("sim.verify_rtol", self.rtol, "must be a finite number > 0")
+        if not 0 < self.safety <= 1:
+            raise FjtuneError("sim.stability_safety", self.safety, "must be in (0, 1]")
+
+
 def _ratio(key: str, value: float, dt: float) -> int:
     k = value / dt
     r = int(round(k))

@@ -30,40 +30,14 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
+from ..runtime import float64_scope
 from . import forward, shard, stability, verify
 from .closed_loop import ClosedLoop
-from .problem import SimParams, SimSettings, batch_size, padded_chunks
+from .configured import Problem
+from .problem import SimParams, SimSettings, StepControl, batch_size, padded_chunks
 from .step import Stepper
 
 _BYTES = 8
-
-
-@dataclasses.dataclass(frozen=True)
-class StepControl:
-    """How each member's step is chosen and how verdicts are checked (host-side policy)."""
-
-    auto: bool = True  # the accuracy step dt_max unless stability needs a smaller one
-    dt_max: float = 1e-3  # the accuracy step (meets the paper cases' 1e-5 rad)
-    safety: float = 0.8  # auto steps keep every mode inside safety x the region's boundary
-    jac_points: int = 3  # Jacobians taken along the run (besides t = 0)
-    verify: bool = False  # re-run failed, thin-margin and sampled members at smaller steps
-    refine_factor: int = 4  # each refinement divides the step by this
-    refine_levels: int = 2  # at most this many refinements (dt/4, dt/16)
-    sample_fraction: float = 0.02  # ok members re-run at random (an error bar on the numerics)
-    rtol: float = 0.01  # an ok member's ultimate bound must agree across two steps to this
-    thin_margin: float = 1.25  # members whose margin along the run is below this are verified
-
-    def __post_init__(self):
-        if not (isinstance(self.refine_factor, int) and self.refine_factor >= 2):
-            raise FjtuneError("sim.refine_factor", self.refine_factor, "must be an integer >= 2")
-        if not (isinstance(self.refine_levels, int) and self.refine_levels >= 1):
-            raise FjtuneError("sim.refine_levels", self.refine_levels, "must be an integer >= 1")
-        if not 0 <= self.sample_fraction <= 1:
-            raise FjtuneError("sim.verify_fraction", self.sample_fraction, "must be in [0, 1]")
-        if not (math.isfinite(self.rtol) and self.rtol > 0):
-            raise FjtuneError("sim.verify_rtol", self.rtol, "must be a finite number > 0")
-        if not 0 < self.safety <= 1:
-            raise FjtuneError("sim.stability_safety", self.safety, "must be in (0, 1]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,30 +161,55 @@ class Engine:
 
 
 def simulate(
-    robot: Robot,
-    params: SimParams,
+    problem_or_robot: Problem | Robot,
+    params: SimParams | None = None,
     *,
-    controller: str = "observer",
-    settings: SimSettings = SimSettings(),
-    step: StepControl = StepControl(auto=False),
+    controller: str | None = None,
+    settings: SimSettings | None = None,
+    step: StepControl | None = None,
     trajectories: bool = False,
     chunk_size: int | None = None,
     memory_budget_mb: float = 2048.0,
-    dtype=jnp.float64,
+    dtype=None,
     progress: bool = False,
 ) -> SimResult:
     """Simulate every member of ``params`` (leaves with a leading batch axis).
 
-    Returns per-member ``rms_error, ultimate_bound, peak_torque, rms_torque,
+    The first argument is a :class:`~fjtune.sim.configured.Problem` (``fjtune.load``): its
+    robot, controller, settings, step control and precision are used, and ``params`` defaults
+    to its member as a batch of one; or a robot, with ``params`` (controller "observer",
+    default settings, ``settings.dt`` for every member and float64 unless given). Explicit
+    keywords override the problem's. float64 is computed in float64 even where x64 is off
+    (:func:`fjtune.runtime.float64_scope`); the arrays returned are numpy.
+
+    Returns per-member ``rms_error, ultimate_bound, peak_torque, rms_torque, smooth_peak,
     saturated_fraction, peak_state, status, t_final`` and the numerics behind each verdict:
     ``dt`` (the step that decided it), ``step_margin`` (how far that step sits inside RK4's
     stability region along the run: < 1 is outside), ``stable_step``, ``verified``,
     ``bound_change`` (relative change of the ultimate bound under refinement, nan if not
     re-run); with ``trajectories=True`` also the states every ``settings.save_every``.
 
-    ``step`` chooses the step (``StepControl(auto=True)``: per member, from its stiffness; the
-    default uses ``settings.dt`` for everyone) and whether verdicts are verified by refinement.
+    ``step`` chooses the step (``StepControl(auto=True)``: per member, from its stiffness;
+    ``auto=False``: ``settings.dt`` for everyone) and whether verdicts are verified by refinement.
     """
+    if isinstance(problem_or_robot, Problem):
+        pr = problem_or_robot
+        robot, params = pr.robot, pr.batch(1) if params is None else params
+        controller, settings = controller or pr.controller, settings or pr.settings
+        step = pr.step if step is None else step
+        dtype = pr.dtype if dtype is None else dtype
+    else:
+        robot = problem_or_robot
+        if params is None:
+            raise FjtuneError("params", None, "required when the first argument is a robot (or pass a fjtune.Problem)")
+        controller, settings = controller or "observer", settings or SimSettings()
+        step = StepControl(auto=False) if step is None else step
+        dtype = jnp.float64 if dtype is None else dtype
+    if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
+        with float64_scope(dtype):
+            return simulate(robot, params, controller=controller, settings=settings, step=step,
+                            trajectories=trajectories, chunk_size=chunk_size, memory_budget_mb=memory_budget_mb,
+                            dtype=dtype, progress=progress)
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
