@@ -30,9 +30,12 @@ from fjtune.study.samples import sample_params
 from fjtune.verbs import sweep as sweep_verb
 
 REPO = Path(__file__).resolve().parent.parent
-SCALES = [0.5, 1.0, 2.0, 300.0]  # 300: gains far too high for dt = 1 ms, the loop must fail
+# 300: gains far too high for dt = 1 ms: with the step forced and verification off (the tiny
+# sweep's settings) the integrator fails there, which is what the failure bookkeeping needs.
+SCALES = [0.5, 1.0, 2.0, 300.0]
 SEEDS = 4
-TINY = ["+experiment=single_link", "sim.t_end=0.2", "sim.chunk_size=8", "sim.progress=false",
+TINY = ["+experiment=single_link", "sim.t_end=0.2", "sim.chunk_size=8", "sim.progress=false", "sim.dt=0.001",
+        "sim.verify=false",
         f"sweep.seeds={SEEDS}", "sweep.axes=[{key:gains.scale,values:[" + ",".join(map(str, SCALES)) + "]}]"]
 MEASURES = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque")
 

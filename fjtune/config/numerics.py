@@ -80,7 +80,10 @@ def step_control_from(c: Config, verify_default: bool = False) -> StepControl:
     ``sim.verify`` (null: ``verify_default``, the verb's) and the refinement keys."""
     s = c.sim
     verify = verify_default if s.verify is None else bool(s.verify)
-    return StepControl(auto=auto_step(c), dt_max=float(s.dt_max), safety=float(s.stability_safety), verify=verify,
+    # auto steps are grid / m: they divide save_every (and the baseline's sampling interval)
+    grid = min(s.save_every, c.controller.sample_time) if c.controller.kind == "difference" else s.save_every
+    return StepControl(auto=auto_step(c), dt_max=float(s.dt_max), grid=float(grid), safety=float(s.stability_safety),
+                       verify=verify,
                        refine_factor=s.refine_factor, refine_levels=s.refine_levels,
                        sample_fraction=float(s.verify_fraction), rtol=float(s.verify_rtol),
                        thin_margin=float(s.thin_margin))

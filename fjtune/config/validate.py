@@ -66,7 +66,10 @@ def _step(c: Config) -> None:
             raise FjtuneError("sim.dt", s.dt, "must be auto or a finite number > 0")
         require_positive("sim.save_every", s.save_every)
         require_positive("sim.dt_max", s.dt_max)
-        _ratio("sim.t_end", s.t_end, s.save_every)  # every auto step divides save_every, so t_end
+        k = s.t_end / s.save_every
+        if abs(k - round(k)) > 1e-6 * max(1.0, k):  # every auto step divides save_every, so t_end
+            raise FjtuneError("sim.save_every", s.save_every, f"must divide sim.t_end={s.t_end} with sim.dt=auto "
+                              "(each member's step is save_every / m)")
     else:
         require_positive("sim.dt", s.dt)
     if s.verify is not None and not isinstance(s.verify, bool):
@@ -111,7 +114,11 @@ def validate(cfg) -> Config:
     settings.n_steps, settings.save_stride  # raise if not multiples of dt
     if c.controller.kind == "difference":
         require_positive("controller.sample_time", c.controller.sample_time)
-        _ratio("controller.sample_time", c.controller.sample_time, s.save_every if auto_step(c) else s.dt)
+        if auto_step(c):  # every auto step divides the grid min(save_every, sample_time)
+            lo, hi = sorted((c.controller.sample_time, s.save_every))
+            _ratio("controller.sample_time", hi, lo)
+        else:
+            _ratio("controller.sample_time", c.controller.sample_time, s.dt)
     if c.plant.torque_limit is not None:
         limit = per_joint("plant.torque_limit", c.plant.torque_limit, n)
         if not np.all(limit > 0):

@@ -107,4 +107,14 @@ def summarize(metrics: dict) -> dict:
         v = np.asarray(metrics[name])[ok]
         for stat, fn in (("mean", np.mean), ("median", np.median), ("p95", lambda a: np.percentile(a, 95)), ("max", np.max)):
             out[f"{name}_{stat}"] = float(fn(v)) if v.size else float("nan")
+    # The numerics behind the verdicts (where the run reports them): members outside RK4's
+    # stability region at their step, members re-run, and the largest relative change of the
+    # ultimate bound under refinement (the study's error bar on its numerics).
+    if "step_margin" in metrics:
+        out["outside_region"] = int((np.asarray(metrics["step_margin"]) < 1).sum())
+    if "verified" in metrics:
+        out["verified"] = int(np.asarray(metrics["verified"]).sum())
+    if "bound_change" in metrics:
+        change = np.asarray(metrics["bound_change"], float)
+        out["bound_change_max"] = float(np.nanmax(change)) if np.isfinite(change).any() else float("nan")
     return out

@@ -109,7 +109,9 @@ class Engine:
         keys = _delay_keys(params, st.settings.dt)
         order = np.lexsort(keys.T[::-1])
         size = self.chunk_size or chunk_size_for(self.robot, st.settings, save, self.memory_budget_mb)
-        size = shard.round_to_devices(min(size, B))
+        # a batch smaller than a chunk is padded to a power of two: the groups by step and the
+        # verification's re-runs come in many sizes, and each size would compile its own program
+        size = shard.round_to_devices(min(size, 1 << (B - 1).bit_length()))
         out = []
         for start, (m, chunk) in zip(range(0, B, size), padded_chunks(_take(params, order), size)):
             k = keys[order[start : start + m]]
@@ -148,7 +150,7 @@ class Engine:
         """Each member's stable step from the Jacobians at the start (:func:`forward.start_jacobians`)."""
         st = self.stepper(self.settings.dt)
         B = batch_size(params)
-        size = shard.round_to_devices(min(self.chunk_size or 4096, B))
+        size = shard.round_to_devices(min(self.chunk_size or 4096, 1 << (B - 1).bit_length()))
         out = []
         for m, chunk in padded_chunks(params, size):
             rows, idx = _reference_rows(chunk)
@@ -217,14 +219,15 @@ def simulate(
     B = batch_size(params)
     stable0 = engine.start_stiffness(params, step.jac_points)
     if step.auto:
-        dts = stability.step_for(stable0, step.dt_max, settings.save_every, step.safety)
+        grid = step.grid or settings.save_every
+        dts = stability.step_for(stable0, step.dt_max, grid, step.safety)
     else:
         dts = np.full(B, settings.dt)
     run = lambda idx, d, save=False: _run_by_step(engine, _take(params, idx), d, save, step.jac_points, stable0[idx])
     everyone = np.arange(B)
     met, traj = run(everyone, dts, trajectories)
     if step.auto:  # the state along the run can stiffen the loop: once more where it did
-        dts2 = stability.step_for(met["stable_step"], step.dt_max, settings.save_every, step.safety)
+        dts2 = stability.step_for(met["stable_step"], step.dt_max, grid, step.safety)
         redo = np.flatnonzero(dts2 < dts)
         if len(redo):
             m2, t2 = run(redo, dts2[redo], trajectories)

@@ -87,10 +87,10 @@ def eigenvalues(jacobians: Float[np.ndarray, "*B S S"]) -> Complex[np.ndarray, "
     return out
 
 
-def step_for(stable: Float[np.ndarray, " B"], dt_max: float, save_every: float, safety: float) -> Float[np.ndarray, " B"]:
-    """The largest step save_every / m (m a positive integer) that is <= dt_max and keeps the
-    margin >= 1 / safety; members whose stiffness is unknown (nan) get dt_max."""
+def step_for(stable: Float[np.ndarray, " B"], dt_max: float, grid: float, safety: float) -> Float[np.ndarray, " B"]:
+    """The largest step grid / m (m a positive integer; grid: save_every) that is <= dt_max and
+    keeps the margin >= 1 / safety; members whose stiffness is unknown (inf) get it from dt_max."""
     stable = np.asarray(stable, float)
     limit = np.minimum(dt_max, np.where(np.isfinite(stable), safety * stable, np.inf))
-    m = np.maximum(1, np.ceil(save_every / limit * (1 - 1e-12))).astype(np.int64)
-    return save_every / m
+    m = np.maximum(1, np.ceil(grid / limit * (1 - 1e-12))).astype(np.int64)
+    return grid / m

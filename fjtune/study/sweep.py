@@ -16,7 +16,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, problem_from
+from ..config import Config, problem_from, step_control_from
 from ..config import validate as validate_config
 from ..errors import FjtuneError
 from ..model.robots import Robot
@@ -24,7 +24,7 @@ from ..provenance import versions
 from ..sim import shard
 from ..sim.metrics import METRIC_NAMES
 from ..sim.montecarlo import drawn_numbers
-from ..sim.problem import SimParams, SimSettings
+from ..sim.problem import SimParams, SimSettings, StepControl
 from ..sim.simulate import chunk_size_for, simulate
 from .axes import with_value
 from .grid import Grid, grid_from
@@ -32,7 +32,9 @@ from .samples import sample_params, tau_bound
 from .store import ChunkStore, chunk_ranges, config_hash
 from .timing import measured
 
-RESULT_NAMES = (*METRIC_NAMES, "status", "t_final")
+# What the store keeps per sample: the measures, the verdict and the numerics behind it.
+RESULT_NAMES = (*METRIC_NAMES, "status", "t_final", "saturated_fraction", "peak_state", "dt", "step_margin",
+                "verified", "bound_change")
 
 
 def plan(cfg: Config) -> Grid:
@@ -76,6 +78,7 @@ class Prepared:
     controller: str
     base: SimParams  # the experiment's member
     settings: SimSettings
+    step: StepControl  # the step per member and the verification (on unless sim.verify=false)
     chunk_size: int
     hash: str
     store: ChunkStore
@@ -91,7 +94,9 @@ def prepare(cfg: Config) -> Prepared:
     size = chunk_size(cfg, robot, settings, grid.n_samples)
     vers = versions()
     key = config_hash(cfg, size, vers)
-    return Prepared(grid, robot, controller, base, settings, size, key, ChunkStore(Path(cfg.sweep.store) / key), vers)
+    step = step_control_from(cfg, verify_default=True)
+    return Prepared(grid, robot, controller, base, settings, step, size, key, ChunkStore(Path(cfg.sweep.store) / key),
+                    vers)
 
 
 def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
@@ -102,7 +107,7 @@ def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
     with measured(timings, "draw_s"):
         params = sample_params(job.base, job.grid, cfg.montecarlo, cfg.seed, ids, cfg.gains.scale)
     with measured(timings, "engine_s", "engine_compile_s"):
-        res = simulate(job.robot, params, controller=job.controller, settings=job.settings,
+        res = simulate(job.robot, params, controller=job.controller, settings=job.settings, step=job.step,
                        chunk_size=job.chunk_size, dtype=jnp.dtype(cfg.sim.precision))
     got = {"gains": np.asarray(params.gains), **drawn_numbers(job.base, params),
            **{m: res.metrics[m] for m in RESULT_NAMES}}

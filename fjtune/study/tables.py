@@ -28,7 +28,8 @@ def csv_text(rows: list[dict]) -> str:
     return out.getvalue()
 
 
-DRAWN_COLUMNS = (*DRAWN, "init_offset")  # (N, k) results, one column NAME_j each with Monte-Carlo on
+DRAWN_COLUMNS = (*DRAWN, "init_offset")
+NUMERICS = ("saturated_fraction", "peak_state", "dt", "step_margin", "verified", "bound_change")  # (N, k) results, one column NAME_j each with Monte-Carlo on
 
 
 def sample_rows(grid: Grid, results: dict) -> list[dict]:
@@ -58,6 +59,9 @@ def sample_rows(grid: Grid, results: dict) -> list[dict]:
         r |= {m: float(results[m][i]) for m in METRIC_NAMES}
         r["status"] = labels[i]
         r["t_final"] = float(results["t_final"][i])  # when a failed run stopped
+        # the numerics behind the verdict: the step that decided it, its margin inside RK4's
+        # stability region (< 1: outside), whether it was re-run, the bound's change under refinement
+        r |= {k: (bool(results[k][i]) if k == "verified" else float(results[k][i])) for k in NUMERICS if k in results}
         rows.append(r)
     return rows
 
@@ -66,22 +70,27 @@ def point_rows(grid: Grid, results: dict) -> list[dict]:
     """summary.csv: each grid point's axis values and :func:`summarize` of its samples."""
     points = grid.points
     S = grid.per_point
+    keys = [m for m in (*METRIC_NAMES, "status", *NUMERICS) if m in results]
     return [{"point": p, **{k: float(points[p, a]) for a, k in enumerate(grid.keys)},
-             **summarize({m: results[m][p * S:(p + 1) * S] for m in (*METRIC_NAMES, "status")})}
+             **summarize({m: results[m][p * S:(p + 1) * S] for m in keys})}
             for p in range(grid.n_points)]
 
 
 def bands(values: Float[np.ndarray, " N"], measure: Float[np.ndarray, " N"],
           status: Int[np.ndarray, " N"]) -> dict[str, np.ndarray]:
     """Per distinct value of one axis (pooling the other axes and the draws): median, p5, p95
-    and max of ``measure`` over the ok samples, and the failure count and sample count."""
+    and max of ``measure`` over the ok samples, the counts of physical failures (diverged or
+    non-finite, verified where verification ran), of unresolved samples and of all samples."""
     xs = np.unique(values)
     out = {k: np.full(len(xs), np.nan) for k in ("median", "p5", "p95", "max")}
-    out |= {"x": xs, "failures": np.zeros(len(xs), int), "count": np.zeros(len(xs), int)}
+    out |= {"x": xs, "failures": np.zeros(len(xs), int), "unresolved": np.zeros(len(xs), int),
+            "count": np.zeros(len(xs), int)}
     for j, x in enumerate(xs):
         here = values == x
         ok = measure[here & Status.is_ok(status)]
-        out["count"][j], out["failures"][j] = here.sum(), here.sum() - ok.size
+        out["count"][j] = here.sum()
+        out["failures"][j] = (here & Status.is_failure(status)).sum()
+        out["unresolved"][j] = (here & (status == Status.UNRESOLVED)).sum()
         if ok.size:
             out["median"][j], out["max"][j] = np.median(ok), ok.max()
             out["p5"][j], out["p95"][j] = np.percentile(ok, [5, 95])
