@@ -1,8 +1,9 @@
 """Imports run one way: no module of fjtune imports a layer above its own.
 
 Layers, lowest first: errors, io (and runtime, provenance) -> model -> control -> sim -> config
--> (theory, study, tune) -> report -> verbs -> cli. Inside the (theory, study, tune) layer only
-study may use theory (a sweep's summary gets Theorem 3.1's columns); study and tune share the
+-> (theory, study, tune) -> report -> verbs -> cli. Inside the (theory, study, tune) layer study
+and tune may use theory (a sweep's summary gets Theorem 3.1's columns, tune.json the check of
+each tuned design), theory uses neither; study and tune share the
 Monte-Carlo draws through sim. The package root (fjtune/__init__.py, the public entry) stands at
 the config layer. Every import counts: at module level, inside functions, under TYPE_CHECKING.
 """
@@ -22,8 +23,7 @@ LAYERS = {
     "theory": 5, "study": 5, "tune": 5, "report": 6, "verbs": 7, "cli": 8, "__main__": 8,
 }
 # Same-layer packages that may not import each other: (importer, imported).
-PEERS_APART = {("theory", "study"), ("theory", "tune"), ("tune", "study"), ("study", "tune"),
-               ("tune", "theory")}
+PEERS_APART = {("theory", "study"), ("theory", "tune"), ("tune", "study"), ("study", "tune")}
 
 
 def part(module: str) -> str:
@@ -91,7 +91,8 @@ def test_no_module_imports_a_layer_above_its_own():
     ("fjtune.model.plant", False, "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import fjtune.sim.problem", 1),
     ("fjtune.tune.space", False, "from ..sim.montecarlo import draw", 0),  # downward
     ("fjtune.tune", True, "from . import objective\nfrom ..study.grid import Grid", 1),  # a peer kept apart
-    ("fjtune.study.tables", False, "from ..theory import certify", 0),  # the one allowed peer
+    ("fjtune.study.tables", False, "from ..theory import certify", 0),  # an allowed peer
+    ("fjtune.theory.chain", False, "from ..tune.space import Space", 1),  # theory uses no peer
     ("fjtune.errors", False, "from fjtune import load", 1),  # the root stands at config
 ])
 def test_the_scan_finds_upward_imports(module, package, source, expected):

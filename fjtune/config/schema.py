@@ -234,6 +234,21 @@ class TuneConfig:
     min_delta: float = 1e-3
     gradient: str = "sensitivity"  # "sensitivity": hand-written forward sensitivities; "jacfwd": jax.jacfwd
     chunk_size: int | None = None  # training members per compiled call; None: from sim.memory_budget_mb
+    # -- hard goals (null: not imposed), enforced by an augmented Lagrangian (fjtune.tune.goals)
+    peak_torque_max: float | None = None  # max |u_i| over the run, the joints and every draw [Nm]
+    rms_torque_max: float | None = None  # every draw's RMS torque [Nm]
+    failure_rate_max: float | None = None  # fraction of draws that fail (verified failures)
+    goal_margin: float = 0.05  # the training draws must meet each limit times (1 - margin)
+    al_rho: float = 10.0  # the augmented Lagrangian's initial penalty weight
+    al_every: int = 10  # evaluations between multiplier updates
+    heldout_candidates: int = 5  # best training-feasible designs checked on the held-out draws
+    # -- the trade-off front: front=N tunings over peak-torque limits from front_min to front_max
+    # times the start's held-out peak torque (geometric), each warm-started from the last
+    front: int = 0
+    front_min: float = 1.0
+    front_max: float = 4.0
+    front_steps: int | None = None  # steps per point; None: tune.steps
+    random_search: bool = False  # also a random-search baseline at the same budget (front and report)
 
 
 # ---- the root ------------------------------------------------------------------------------------

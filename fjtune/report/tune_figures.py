@@ -50,3 +50,31 @@ def closed_loops(t: np.ndarray, runs: dict, title: str = "", settle: float | Non
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def trade_off_front(front: dict, title: str = ""):
+    """Held-out RMS error against the worst held-out peak torque: the tuned front (one point per
+    peak-torque limit, each limit drawn as a vertical tick), the start's gains and the
+    random-search designs at the same limits."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    pts = [p for p in front["front"] if p.get("gains")]
+    if pts:
+        ax.plot([p["peak_torque_worst"] for p in pts], [p["rms_error"] for p in pts], "o-", color="C0",
+                label="tuned (gradient, hard peak goal)")
+    for p in front["front"]:
+        ax.axvline(p["peak_torque_max"], color="C0", lw=0.6, ls=":", alpha=0.6)
+    rs = [p for p in front.get("random_search", {}).get("points", []) if p.get("gains")]
+    if rs:
+        ax.plot([p["peak_torque_worst"] for p in rs], [p["rms_error"] for p in rs], "s--", color="C1",
+                label=f"random search ({front['random_search']['candidates']} candidates)")
+    s = front["start"]
+    ax.plot([s["peak_torque_worst"]], [s["rms_error"]], "*", color="k", ms=14, label="start (paper's gains)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("worst peak torque over the held-out draws [Nm]")
+    ax.set_ylabel("held-out mean RMS error [rad]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title + "\n(dotted: the peak-torque limits)", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -18,22 +18,31 @@ from ..config.schema import TuneConfig
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, with_gains
+from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
 from .loop import Descent, descend, optimizer
 from .objective import Objective, objective_from
-from .sensitivity import Sensitivity, sensitivity_fn
+from .goals import AugmentedLagrangian, Goals, constraints, feasible, goals_from
+from .sensitivity import Sensitivity
 from .space import Space, space_from
+from .training import Trainer
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneResult:
-    gains: Float[np.ndarray, "6"]  # the tuned gains (best training cost), k1 k2 k01 k3 k4 k02
+    gains: Float[np.ndarray, "6"] | None  # the tuned gains, k1 k2 k01 k3 k4 k02 (None: no iterate met the goals)
     start: Float[np.ndarray, "6"]
     space: Space
-    objective: Objective  # normalised at the start, so ``descent.costs`` are comparable
-    descent: Descent
+    objective: Objective  # normalised at the start, so costs are comparable
+    descent: Descent  # its costs are the augmented Lagrangian's (the cost itself when there are no goals)
+    goals: Goals
+    history: list  # per evaluation: cost, each goal's g, feasible, the training step, failures
+    candidates: list  # evaluations that met every goal on the training draws, lowest cost first
+
+    def gains_at(self, i: int) -> Float[np.ndarray, "6"]:
+        """The gains of evaluation ``i`` (inside the box exactly: exp(log(bound)) may miss it by an ulp)."""
+        return np.clip(np.asarray(self.space.gains(self.descent.thetas[i])), self.space.lower, self.space.upper)
 
 
 def gains_text(gains) -> str:
@@ -47,35 +56,60 @@ def tune(
     settings: SimSettings = SimSettings(),
     controller: str = "observer",
     config: TuneConfig = TuneConfig(),
+    step: StepControl = StepControl(),
+    start: Float[np.ndarray, "6"] | None = None,
     memory_budget_mb: float = 2048.0,
     progress: bool = False,
 ) -> TuneResult:
-    """Tune the gains on the batch ``train`` (its gains, all equal, are the default start)."""
+    """Tune the gains on the batch ``train``; ``start`` (default: ``tune.start``, else the
+    batch's gains, all equal) is where the descent begins.
+
+    The training runs take their step from the members' stiffness at each iterate and verify
+    failures (:class:`.training.Trainer`); the hard goals of ``config`` (:mod:`.goals`) are
+    constraints of an augmented Lagrangian. The result's ``gains`` are the lowest-cost
+    iterate that meets every goal on the training draws.
+    """
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
-    space = space_from(config, np.asarray(train.gains[0]))
+    space = space_from(config, np.asarray(train.gains[0] if start is None else start, float))
+    if start is not None and config.start is None:
+        space = dataclasses.replace(space, start=np.clip(np.asarray(start, float), space.lower, space.upper))
+    goals = goals_from(config)
     opt = optimizer(config.optimizer, config.lr, config.clip_norm, config.max_bad_steps)
     obj = objective_from(config, settings.t_end - settings.settle_time)
     m = len(space.free)
     # The tangents multiply the forward run's carry by 1 + m.
     chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
     train = with_gains(train, space.start)
-    measure = sensitivity_fn(robot, controller, settings, train, space.free, chunk, gradient=config.gradient)
+    trainer = Trainer(robot, controller, settings, step, train, space.free, space.gains, chunk, config.gradient)
+    B = int(np.shape(train.gains)[0])
 
-    cache = [measure(space.theta0)]  # the start's evaluation: sets the scales, is the first step
+    cache = [trainer(space.theta0)]  # the start's evaluation: sets the scales, is the first step
     if config.normalize:
-        obj = objective.normalized(obj, cache[0].rms_error, cache[0].rms_torque, cache[0].ok)
+        s0 = cache[0][0]
+        obj = objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok)
+    al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
+    history: list[dict] = []
 
     def evaluate(theta):
-        s: Sensitivity = cache.pop() if cache else measure(theta)
-        return objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
+        s, info = cache.pop() if cache else trainer(theta)
+        value, grad = objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
+        g, dg = constraints(goals, s, info["failures"] / B)
+        pen, dpen = al.penalty(g, dg)
+        al.observe(g)
+        history.append({"cost": float(value), **{f"g_{k}": float(v) for k, v in g.items()},
+                        "feasible": feasible(g), "peak_torque": float(np.max(np.where(s.ok, s.peak_torque, -np.inf))),
+                        **info})
+        return float(value) + pen, np.asarray(grad) + dpen
 
     descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=config.patience,
                       min_delta=config.min_delta, progress=progress,
                       describe=lambda th: gains_text(space.gains(th)))
-    # exp(log(bound)) may miss the bound by an ulp: report gains inside the box exactly.
-    gains = np.clip(np.asarray(space.gains(descent.theta)), space.lower, space.upper)
-    return TuneResult(gains=gains, start=space.start, space=space, objective=obj, descent=descent)
+    ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"])]
+    candidates = sorted(ok, key=lambda i: history[i]["cost"])
+    result = TuneResult(gains=None, start=space.start, space=space, objective=obj, descent=descent, goals=goals,
+                        history=history, candidates=candidates)
+    return dataclasses.replace(result, gains=result.gains_at(candidates[0]) if candidates else None)
 
 
-__all__ = ["tune", "TuneResult", "TuneConfig", "Objective", "Space", "Descent", "Sensitivity", "gains_text"]
+__all__ = ["tune", "TuneResult", "TuneConfig", "Goals", "Objective", "Space", "Descent", "Sensitivity", "gains_text"]

@@ -19,10 +19,14 @@ from ..config import Config, settings_from
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
-from ..sim.problem import SimParams, SimSettings, broadcast, with_gains
+from ..sim.problem import SimParams, SimSettings, StepControl, broadcast, with_gains
 from ..sim.simulate import simulate
+from ..theory import CONDITION_NAMES, bounds_from_config, evaluate
+from ..theory.certificate import constants_of
 
 HELDOUT_KEYS = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate")
+# What the hard goals are checked against on the held-out draws: worst case over the draws.
+WORST_KEYS = ("peak_torque_worst", "rms_torque_worst")
 _FIGURE_POINTS = 2000  # samples per trajectory kept for the closed-loop figure
 
 
@@ -42,11 +46,14 @@ def training_and_heldout(c: Config, base: SimParams) -> tuple[SimParams, SimPara
 
 
 def heldout_runs(robot: Robot, controller: str, settings: SimSettings, base: SimParams, held: SimParams,
-             gains: dict[str, np.ndarray], *, memory_budget_mb: float = 2048.0, progress: bool = False):
+                 gains: dict[str, np.ndarray], *, step: StepControl = StepControl(verify=True),
+                 memory_budget_mb: float = 2048.0, progress: bool = False):
     """({label: held-out measures}, t, {label: trajectory of the unperturbed plant}).
 
-    Every gain set's held-out batch and unperturbed run go through one simulate call: one
-    compiled program (trajectories are kept at figure resolution only).
+    Every gain set's held-out batch and unperturbed run go through one simulate call (the step
+    per member and verification as ``step`` says; trajectories at figure resolution only).
+    Measures are means over the draws that are ok, plus the failure rate (verified failures),
+    the unresolved count and the worst peak and RMS torque over the draws (the hard goals').
     """
     stride = max(settings.save_stride, math.ceil(settings.n_steps / _FIGURE_POINTS))
     fig_settings = dataclasses.replace(settings, save_every=stride * settings.dt)
@@ -54,13 +61,55 @@ def heldout_runs(robot: Robot, controller: str, settings: SimSettings, base: Sim
     labels = list(gains)
     batches = [with_gains(held, gains[k]) for k in labels] + [with_gains(broadcast(base, 1), gains[k]) for k in labels]
     batch = jax.tree.map(lambda *a: jnp.concatenate(a), *batches)
-    res = simulate(robot, batch, controller=controller, settings=fig_settings, trajectories=True,
+    res = simulate(robot, batch, controller=controller, settings=fig_settings, step=step, trajectories=True,
                    memory_budget_mb=memory_budget_mb, progress=progress)
     heldout, runs = {}, {}
     for i, k in enumerate(labels):
         part = {name: v[i * B : (i + 1) * B] for name, v in res.metrics.items()}
         s = summarize(part)
-        heldout[k] = {**{m: s[f"{m}_mean"] for m in METRIC_NAMES}, "failure_rate": s["failure_rate"]}
+        worst = lambda name: float(np.max(part[name])) if s["failures"] == 0 else float("inf")
+        heldout[k] = {**{m: s[f"{m}_mean"] for m in METRIC_NAMES}, "failure_rate": s["failure_rate"],
+                      "unresolved": s["unresolved"], "peak_torque_worst": worst("peak_torque"),
+                      "rms_torque_worst": worst("rms_torque"), "saturated_fraction": float(np.mean(part["saturated_fraction"]))}
         j = len(labels) * B + i
         runs[k] = {name: v[j] for name, v in res.trajectories.items()}
     return heldout, res.t, runs
+
+
+def goals_met(goals, heldout: dict) -> dict[str, bool]:
+    """Each imposed hard goal against one design's held-out measures (the limit itself, no margin)."""
+    out = {}
+    if goals.peak_torque_max is not None:
+        out["peak_torque_max"] = heldout["peak_torque_worst"] <= goals.peak_torque_max
+    if goals.rms_torque_max is not None:
+        out["rms_torque_max"] = heldout["rms_torque_worst"] <= goals.rms_torque_max
+    if goals.failure_rate_max is not None:
+        out["failure_rate_max"] = heldout["failure_rate"] <= goals.failure_rate_max
+    return out
+
+
+def shortfall(goals, heldout: dict) -> dict[str, float]:
+    """By how much each goal is missed on the held-out draws (relative to the limit; <= 0: met)."""
+    out = {}
+    for goal, key in (("peak_torque_max", "peak_torque_worst"), ("rms_torque_max", "rms_torque_worst")):
+        if getattr(goals, goal) is not None:
+            out[goal] = heldout[key] / getattr(goals, goal) - 1.0
+    if goals.failure_rate_max is not None:
+        out["failure_rate_max"] = heldout["failure_rate"] - goals.failure_rate_max
+    return out
+
+
+def theorem_beside(cfg: Config, gains: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Theorem 3.1's check for each gain set (the configured free constants and delta mode):
+    certified, the chain's smallest ratio (certified iff > 1) and the conditions that fail."""
+    bounds = bounds_from_config(cfg)
+    c = constants_of(cfg)
+    out = {}
+    for label, k in gains.items():
+        r = evaluate(bounds, jnp.asarray(k, float), c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
+        ratios = np.asarray(r["ratios"])
+        out[label] = {"certified": bool(r["certified"]), "min_ratio": float(r["min_ratio"]),
+                      "failing": [n for n, x in zip(CONDITION_NAMES, ratios) if not x > 1],
+                      "ratios": dict(zip(CONDITION_NAMES, map(float, ratios))),
+                      "mu": float(r["mu"]) if bool(r["certified"]) else None}
+    return out

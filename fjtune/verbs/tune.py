@@ -15,13 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config, gains_of, problem_from
+from ..config import Config, gains_of, problem_from, step_control_from
 from ..errors import FjtuneError
-from ..io import save_figure, write_json, write_npz
-from ..report.tune_figures import closed_loops, cost_history
+from ..io import save_figure, write_json, write_npz, write_text
+from ..report.tune_figures import closed_loops, cost_history, trade_off_front
+from ..study.tables import csv_text
 from ..sim.problem import GAIN_NAMES
 from ..tune import gains_text, tune
-from ..tune.evaluation import HELDOUT_KEYS, heldout_runs, training_and_heldout, training_settings
+from ..tune.baseline import random_search
+from ..tune.evaluation import (HELDOUT_KEYS, WORST_KEYS, goals_met, heldout_runs, shortfall, theorem_beside,
+                               training_and_heldout, training_settings)
+from ..tune.goals import goals_from
 from ..tune.loop import check_budget, optimizer
 from ..tune.objective import objective_from
 from ..tune.sensitivity import batch_function
@@ -52,54 +56,163 @@ def validate(c: Config) -> None:
                           "tuning draws tune.train_seeds and tune.heldout_seeds of its own")
     space_from(t, gains_of(c))
     objective_from(t, 1.0)
+    goals_from(t)
+    if t.front and t.front < 2:
+        raise FjtuneError("tune.front", t.front, "must be 0 (no front) or >= 2 points")
+    if t.front and not (0 < t.front_min < t.front_max):
+        raise FjtuneError("tune.front_min", t.front_min, f"must be > 0 and < tune.front_max={t.front_max}")
+    if t.heldout_candidates < 1:
+        raise FjtuneError("tune.heldout_candidates", t.heldout_candidates, "must be >= 1")
+    if t.al_every < 1 or not t.al_rho > 0:
+        raise FjtuneError("tune.al_every" if t.al_every < 1 else "tune.al_rho",
+                          t.al_every if t.al_every < 1 else t.al_rho, "must be >= 1 (al_every) and > 0 (al_rho)")
     optimizer(t.optimizer, t.lr, t.clip_norm, t.max_bad_steps)
     batch_function(t.gradient)
+
+
+def _record(res, heldout: dict, theorem: dict, chosen: str | None, labels: dict, goals) -> dict:
+    """The tuned design (or why there is none), the start, and each candidate's held-out check."""
+    pack = lambda label: {"gains": dict(zip(GAIN_NAMES, map(float, labels[label]))), "heldout": heldout[label],
+                          "goals_met": goals_met(goals, heldout[label]), "shortfall": shortfall(goals, heldout[label]),
+                          "theorem31": theorem[label]}
+    out = {"initial": pack("initial"), "tuned": pack(chosen) if chosen else None,
+           "candidates": {k: pack(k) for k in labels if k != "initial"}}
+    if chosen:
+        h0, h1 = heldout["initial"], heldout[chosen]
+        out["ratio"] = {"rms_error": h0["rms_error"] / h1["rms_error"], "rms_torque": h1["rms_torque"] / h0["rms_torque"],
+                        "peak_torque": h1["peak_torque_worst"] / h0["peak_torque_worst"]}
+    else:
+        out["no_design"] = ("no iterate met the hard goals on the training draws" if not res.candidates else
+                            "no candidate that met the hard goals on the training draws met them on the held-out draws")
+    return out
+
+
+def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_override=None, step=None) -> tuple:
+    """One tuning and the held-out check of its best training-feasible candidates:
+    (TuneResult, record, held-out trajectories, their times)."""
+    t = cfg.tune if goals_override is None else dataclasses.replace(cfg.tune, **goals_override)
+    res = tune(problem.robot, train, settings=training_settings(cfg), controller=problem.controller, config=t,
+               step=problem.step, start=start, memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
+    k = t.heldout_candidates if res.goals.any else 1
+    labels = {"initial": res.start, **{f"candidate_{i}": res.gains_at(i) for i in res.candidates[:k]}}
+    heldout, time, runs = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held, labels,
+                                       step=step or step_control_from(cfg, verify_default=True),
+                                       memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
+    met = [label for label in labels if label != "initial" and all(goals_met(res.goals, heldout[label]).values())]
+    chosen = met[0] if met else None  # candidates are in training-cost order
+    theorem = theorem_beside(cfg, labels)
+    return res, _record(res, heldout, theorem, chosen, labels, res.goals), runs, time, chosen
 
 
 def main(cfg: Config, outdir: Path) -> dict:
     validate(cfg)
     problem = problem_from(cfg)
-    robot, controller, base, settings = problem.robot, problem.controller, problem.params, problem.settings
+    train, held = training_and_heldout(cfg, problem.params)
+    if cfg.tune.front:
+        return front_main(cfg, problem, train, held, outdir)
+    res, rec, runs, time, chosen = tuned_design(cfg, problem, train, held)
     t = cfg.tune
-    train, held = training_and_heldout(cfg, base)
-    res = tune(robot, train, settings=training_settings(cfg), controller=controller, config=t,
-               memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
-    heldout, time, runs = heldout_runs(robot, controller, settings, base, held, {"initial": res.start, "tuned": res.gains},
-                                       memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
     d = res.descent
+    h = res.history
     out = {
         "experiment": cfg.name,
-        **{k: {"gains": dict(zip(GAIN_NAMES, map(float, g))), "heldout": heldout[k]}
-           for k, g in (("initial", res.start), ("tuned", res.gains))},
-        "ratio": {"rms_error": heldout["initial"]["rms_error"] / heldout["tuned"]["rms_error"],
-                  "rms_torque": heldout["tuned"]["rms_torque"] / heldout["initial"]["rms_torque"]},
-        "training": {"initial_cost": float(d.costs[0]), "best_cost": d.cost, "best_step": d.best_step,
-                     "evaluations": len(d.costs), "skipped": d.skipped, "stopped_early": d.stopped_early,
-                     "cost": d.costs, "objective": dataclasses.asdict(res.objective),
+        "goals": dataclasses.asdict(res.goals),
+        **rec,
+        "training": {"initial_cost": h[0]["cost"], "best_cost": h[res.candidates[0]]["cost"] if res.candidates else None,
+                     "best_step": res.candidates[0] if res.candidates else None,
+                     "evaluations": len(h), "skipped": d.skipped, "stopped_early": d.stopped_early,
+                     "cost": [e["cost"] for e in h], "lagrangian": d.costs, "feasible": [e["feasible"] for e in h],
+                     "step": [e["dt"] for e in h], "numerical_failures": [e["numerical_failures"] for e in h],
+                     "failures": [e["failures"] for e in h], "objective": dataclasses.asdict(res.objective),
                      "train_ids": [0, t.train_seeds], "heldout_ids": [t.heldout_start, t.heldout_start + t.heldout_seeds],
                      "horizon": training_settings(cfg).t_end},
         "config": dataclasses.asdict(t),
     }
     write_json(outdir / "tune.json", out)
-    write_npz(outdir / "history.npz", cost=d.costs,
+    write_npz(outdir / "history.npz", cost=np.array([e["cost"] for e in h]),
               gains=np.stack([np.asarray(res.space.gains(th)) for th in d.thetas]))
-    save_figure(cost_history(d.costs, d.best_step, f"{cfg.name}: training cost"), outdir / "tune_cost.png", dpi=110)
-    save_figure(closed_loops(time, runs, f"{cfg.name}: unperturbed plant (shaded: settle window)",
-                             settings.settle_time), outdir / "tune_closed_loops.png", dpi=110)
-    print(summary(cfg.name, out, res.start, res.gains), flush=True)
+    best = res.candidates[0] if res.candidates else int(np.argmin([e["cost"] for e in h]))
+    save_figure(cost_history(np.array([e["cost"] for e in h]), best, f"{cfg.name}: training cost"),
+                outdir / "tune_cost.png", dpi=110)
+    shown = {"initial": runs["initial"], **({"tuned": runs[chosen]} if chosen else {})}
+    save_figure(closed_loops(time, shown, f"{cfg.name}: unperturbed plant (shaded: settle window)",
+                             problem.settings.settle_time), outdir / "tune_closed_loops.png", dpi=110)
+    print(summary(cfg.name, out, res.start, rec["tuned"]["gains"] if chosen else None), flush=True)
+    return out
+
+
+def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
+    """``tune.front=N``: N tunings over peak-torque limits, loosest first, each warm-started from
+    the last design; the front (held-out RMS error against worst peak torque) with the start's
+    gains and the random-search baseline on the same axes."""
+    t = cfg.tune
+    step = step_control_from(cfg, verify_default=True)
+    start_held, _, _ = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held,
+                                    {"initial": gains_of(cfg)}, step=step, memory_budget_mb=cfg.sim.memory_budget_mb)
+    p0 = start_held["initial"]["peak_torque_worst"]
+    limits = np.geomspace(t.front_max * p0, t.front_min * p0, t.front)
+    steps = t.front_steps or t.steps
+    points, start, evaluations = [], None, 0
+    for limit in limits:
+        res, rec, _, _, chosen = tuned_design(cfg, problem, train, held, start=start, step=step,
+                                              goals_override={"peak_torque_max": float(limit), "steps": steps})
+        evaluations += len(res.history)
+        if chosen:
+            start = np.array([rec["tuned"]["gains"][g] for g in GAIN_NAMES])
+        points.append({"peak_torque_max": float(limit), **({"gains": rec["tuned"]["gains"], **{
+            k: rec["tuned"]["heldout"][k] for k in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
+            if chosen else {"gains": None, "no_design": rec["no_design"]}), "evaluations": len(res.history)})
+    out = {"experiment": cfg.name, "start": {"gains": dict(zip(GAIN_NAMES, map(float, gains_of(cfg)))),
+                                             **start_held["initial"]},
+           "front": points, "limits": limits.tolist(), "steps_per_point": steps}
+    if t.random_search:  # the same budget in forward runs: each evaluation costs (1 + m) of them
+        res0 = tune(problem.robot, train, settings=training_settings(cfg), controller=problem.controller,
+                    config=dataclasses.replace(t, steps=1), step=problem.step, memory_budget_mb=cfg.sim.memory_budget_mb)
+        budget = evaluations * (1 + len(res0.space.free))
+        cloud = random_search(problem.robot, problem.controller, training_settings(cfg), train, res0.space,
+                              res0.objective, budget, seed=cfg.seed, step=problem.step,
+                              memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
+        picks = {f"limit_{i}": cloud.best(res0.goals.replace(peak_torque_max=float(L))) for i, L in enumerate(limits)}
+        chosen = {k: cloud.gains[i] for k, i in picks.items() if i is not None}
+        held_rs, _, _ = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held, chosen,
+                                     step=step, memory_budget_mb=cfg.sim.memory_budget_mb) if chosen else ({}, None, None)
+        out["random_search"] = {"candidates": budget, "points": [
+            {"peak_torque_max": float(L), **({"gains": dict(zip(GAIN_NAMES, map(float, chosen[k]))),
+              **{m: held_rs[k][m] for m in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
+             if k in chosen else {"gains": None})} for k, L in zip(picks, limits)]}
+    rows = [{"design": "tuned", **{k: v for k, v in p.items() if k != "gains"}} for p in points]
+    rows += [{"design": "random", **{k: v for k, v in p.items() if k != "gains"}} for p in out.get("random_search", {}).get("points", [])]
+    write_json(outdir / "front.json", out)
+    write_text(outdir / "front.csv", csv_text(rows))
+    save_figure(trade_off_front(out, f"{cfg.name}: held-out RMS error against worst peak torque"),
+                outdir / "front.png", dpi=110)
+    for p in points:
+        print(f"peak <= {p['peak_torque_max']:.4g}: " + (f"rms_error {p['rms_error']:.4g}, worst peak {p['peak_torque_worst']:.4g}"
+                                                        if p.get("gains") else p["no_design"]))
     return out
 
 
 def summary(name: str, out: dict, start, tuned) -> str:
     """tune.json's numbers as the text the verb prints."""
     tr = out["training"]
+    best = "none met the goals" if tr["best_cost"] is None else f"{tr['best_cost']:.4g} (step {tr['best_step']})"
     lines = [f"{name}: {tr['evaluations']} evaluations ({tr['skipped']} skipped"
-             f"{', stopped early' if tr['stopped_early'] else ''}), training cost "
-             f"{tr['initial_cost']:.4g} -> {tr['best_cost']:.4g} (step {tr['best_step']})",
-             f"  initial: {gains_text(start)}", f"  tuned:   {gains_text(tuned)}",
-             f"  {'held out (mean)':<16}{'initial':>12}{'tuned':>12}"]
-    for k in HELDOUT_KEYS:
-        lines.append(f"  {k:<16}{out['initial']['heldout'][k]:>12.5g}{out['tuned']['heldout'][k]:>12.5g}")
+             f"{', stopped early' if tr['stopped_early'] else ''}), training cost {tr['initial_cost']:.4g} -> {best}",
+             f"  initial: {gains_text(start)}"]
+    if tuned is None:
+        lines.append(f"  tuned:   none ({out['no_design']})")
+        return "\n".join(lines)
+    lines += [f"  tuned:   {gains_text([tuned[g] for g in GAIN_NAMES])}",
+              f"  {'held out':<18}{'initial':>12}{'tuned':>12}"]
+    for k in (*HELDOUT_KEYS, *WORST_KEYS):
+        lines.append(f"  {k:<18}{out['initial']['heldout'][k]:>12.5g}{out['tuned']['heldout'][k]:>12.5g}")
+    if out["tuned"]["goals_met"]:
+        lines.append("  hard goals on the held-out draws: " + ", ".join(
+            f"{k} {'met' if v else 'NOT met'}" for k, v in out["tuned"]["goals_met"].items()))
+    th = out["tuned"]["theorem31"]
+    lines.append(f"  Theorem 3.1 at the tuned gains: {'certified' if th['certified'] else 'not certified'} "
+                 f"(smallest ratio {th['min_ratio']:.3g}; start {out['initial']['theorem31']['min_ratio']:.3g})")
     r = out["ratio"]
-    lines.append(f"  rms_error initial/tuned = {r['rms_error']:.3g}x, rms_torque tuned/initial = {r['rms_torque']:.3g}x")
+    lines.append(f"  rms_error initial/tuned = {r['rms_error']:.3g}x, rms_torque tuned/initial = {r['rms_torque']:.3g}x, "
+                 f"worst peak tuned/initial = {r['peak_torque']:.3g}x")
     return "\n".join(lines)

@@ -1,0 +1,146 @@
+"""Hard goals for the tuner: limits on the peak torque, the RMS torque and the failure rate,
+enforced as constraints by an augmented Lagrangian (MATLAB systune's hard goals, DiffTune's
+feasible set), not folded into the weighted objective.
+
+The peak torque is a maximum over the run, the draws and the joints: its gradient jumps from
+sample to sample. Each goal is written g(theta) <= 0 with a smooth stand-in: per member the
+p-norm of |u| over the run (:func:`fjtune.sim.metrics.smooth_peak`), over the members a p-norm
+again, scaled by kappa = (the true maximum / the stand-in) at the current gains, held constant
+in the gradient. So g equals the true worst peak over the training draws divided by the limit,
+minus 1, at every iterate, and its gradient is the stand-in's direction. The RMS torque goal is
+the worst member's RMS torque, the same way. The failure rate has no gradient: it only decides
+whether an iterate is feasible.
+
+Powell-Hestenes-Rockafellar augmented Lagrangian: L = J + sum_i (rho/2) max(0, lambda_i/rho +
+g_i)^2 - lambda_i^2 / (2 rho); every ``every`` evaluations lambda_i <- max(0, lambda_i + rho
+g_i), and rho grows while the violation does not halve. The reported design is the iterate
+with the lowest J among those that meet every goal with the margin on the training draws,
+then checked on the held-out draws (:mod:`.evaluation`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from jaxtyping import Float
+
+from ..errors import FjtuneError
+
+POWER = 16  # the members' p-norm (the per-member run's p is fjtune.sim.metrics.SMOOTH_MAX_POWER)
+GOAL_NAMES = ("peak_torque_max", "rms_torque_max", "failure_rate_max")
+
+
+@dataclasses.dataclass(frozen=True)
+class Goals:
+    """Hard goals (None: not imposed); ``margin``: the training draws must meet each limit
+    times (1 - margin), so that fresh draws are likely to meet the limit itself."""
+
+    peak_torque_max: float | None = None
+    rms_torque_max: float | None = None
+    failure_rate_max: float | None = None
+    margin: float = 0.05
+
+    @property
+    def any(self) -> bool:
+        return any(getattr(self, k) is not None for k in GOAL_NAMES)
+
+    def replace(self, **kw) -> Goals:
+        return dataclasses.replace(self, **kw)
+
+
+def goals_from(cfg) -> Goals:
+    """The hard goals of a TuneConfig; FjtuneError for a limit <= 0 or not finite."""
+    for key in ("peak_torque_max", "rms_torque_max"):
+        v = getattr(cfg, key)
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise FjtuneError(f"tune.{key}", v, "must be a finite number > 0 (or null: no such goal)")
+    v = cfg.failure_rate_max
+    if v is not None and not (isinstance(v, (int, float)) and 0 <= v < 1):
+        raise FjtuneError("tune.failure_rate_max", v, "must be in [0, 1) (or null: no such goal)")
+    if not 0 <= cfg.goal_margin < 1:
+        raise FjtuneError("tune.goal_margin", cfg.goal_margin, "must be in [0, 1)")
+    return Goals(peak_torque_max=cfg.peak_torque_max, rms_torque_max=cfg.rms_torque_max,
+                 failure_rate_max=cfg.failure_rate_max, margin=float(cfg.goal_margin))
+
+
+def _pnorm(values: Float[np.ndarray, " B"], jac: Float[np.ndarray, "B m"]):
+    """(the members' p-norm, its gradient) of positive ``values`` with Jacobian ``jac``."""
+    top = np.max(values)
+    w = (values / top) ** POWER
+    norm = top * np.sum(w) ** (1.0 / POWER)
+    grad = np.sum(((values / norm) ** (POWER - 1))[:, None] * jac, axis=0)
+    return norm, grad
+
+
+def constraints(goals: Goals, s, failure_rate: float) -> tuple[dict, dict]:
+    """({goal: g}, {goal: grad g}) at one iterate from its :class:`~fjtune.tune.sensitivity.Sensitivity`
+    ``s``: g <= 0 is met (with the margin). Members that failed are left out of the torque goals
+    (their failure counts in the failure rate)."""
+    ok = np.asarray(s.ok, bool)
+    g, grad = {}, {}
+    tight = 1.0 - goals.margin
+    m = np.asarray(s.d_rms_torque).shape[1]
+    for key, smooth, jac, true in (("peak_torque_max", s.smooth_peak, s.d_smooth_peak, s.peak_torque),
+                                   ("rms_torque_max", s.rms_torque, s.d_rms_torque, s.rms_torque)):
+        limit = getattr(goals, key)
+        if limit is None:
+            continue
+        if not ok.any():
+            g[key], grad[key] = math.inf, np.zeros(m)
+            continue
+        vals, J = np.asarray(smooth)[ok], np.asarray(jac)[ok]
+        norm, dnorm = _pnorm(vals, J)
+        kappa = float(np.max(np.asarray(true)[ok])) / norm  # the stand-in scaled to the true maximum here
+        g[key] = kappa * norm / (tight * limit) - 1.0
+        grad[key] = kappa * dnorm / (tight * limit)
+    if goals.failure_rate_max is not None:
+        g["failure_rate_max"] = failure_rate - goals.failure_rate_max
+        grad["failure_rate_max"] = np.zeros(m)
+    return g, grad
+
+
+@dataclasses.dataclass
+class AugmentedLagrangian:
+    """The multipliers and the penalty weight, updated every ``every`` evaluations."""
+
+    rho: float = 10.0
+    every: int = 10
+    growth: float = 2.0
+    rho_max: float = 1e4
+    lam: dict = dataclasses.field(default_factory=dict)
+    _count: int = 0
+    _last_violation: float = math.inf
+    _worst: float = 0.0
+
+    def penalty(self, g: dict, grad: dict) -> tuple[float, np.ndarray | float]:
+        """(the penalty terms of L, their gradient); the failure rate's g has no gradient and
+        enters only through feasibility."""
+        value, gradient = 0.0, 0.0
+        for k, gk in g.items():
+            if k == "failure_rate_max" or not math.isfinite(gk):
+                continue
+            lam = self.lam.get(k, 0.0)
+            active = max(0.0, lam / self.rho + gk)
+            value += 0.5 * self.rho * active**2 - lam**2 / (2 * self.rho)
+            gradient = gradient + self.rho * active * grad[k]
+        return value, gradient
+
+    def observe(self, g: dict) -> None:
+        """Count an evaluation; every ``every`` of them update the multipliers and rho."""
+        finite = [v for k, v in g.items() if k != "failure_rate_max" and math.isfinite(v)]
+        self._worst = max([self._worst, *[max(0.0, v) for v in finite]])
+        self._count += 1
+        if self._count % self.every:
+            return
+        for k, gk in g.items():
+            if k != "failure_rate_max" and math.isfinite(gk):
+                self.lam[k] = max(0.0, self.lam.get(k, 0.0) + self.rho * gk)
+        if self._worst > 0.5 * self._last_violation:
+            self.rho = min(self.rho * self.growth, self.rho_max)
+        self._last_violation, self._worst = self._worst, 0.0
+
+
+def feasible(g: dict) -> bool:
+    return all(v <= 0 for v in g.values())
