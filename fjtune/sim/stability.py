@@ -31,24 +31,33 @@ def amplification(z):
     return 1 + z * (1 + z * (1 / 2 + z * (1 / 6 + z / 24)))
 
 
-@functools.cache
-def _boundary_table(n: int = 4097) -> tuple[np.ndarray, np.ndarray]:
-    """(angles in [pi/2, 3pi/2], r*(angle)): where the ray from 0 first leaves {|R| <= 1}.
-
-    Dense sampling then bisection, once per process (a few ms)."""
-    phi = np.linspace(np.pi / 2, 3 * np.pi / 2, n)
-    d = np.exp(1j * phi)
-    r = np.linspace(1e-6, 4.0, 4001)
-    inside = np.abs(amplification(r[None, :] * d[:, None])) <= 1 + 1e-12
-    # first r at which the ray is outside (after starting inside); on the imaginary axis the
-    # region touches |R| = 1 from inside, hence the tolerance
-    first_out = np.argmax(~inside, axis=1)
-    lo, hi = r[np.maximum(first_out - 1, 0)], r[first_out]
-    for _ in range(50):
+def _bisect(d, lo, hi, iters: int = 60):
+    """The radius in [lo, hi] along directions d where |R| crosses 1 (inside at lo, outside at hi)."""
+    for _ in range(iters):
         mid = (lo + hi) / 2
         ok = np.abs(amplification(mid * d)) <= 1 + 1e-12
         lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-    return phi, lo
+    return lo
+
+
+@functools.cache
+def _boundary_table(coarse: int = 513, fine: int = 16385) -> tuple[np.ndarray, np.ndarray]:
+    """(angles in [pi/2, 3pi/2], r*(angle)): where the ray from 0 first leaves {|R| <= 1}.
+
+    Dense sampling finds the first crossing on a coarse set of angles; bisection then pins it
+    down on a fine set, bracketed by the coarse values (a few tens of ms, once per process)."""
+    phi = np.linspace(np.pi / 2, 3 * np.pi / 2, coarse)
+    d = np.exp(1j * phi)
+    r = np.linspace(1e-6, 4.0, 801)
+    inside = np.abs(amplification(r[None, :] * d[:, None])) <= 1 + 1e-12
+    # the first r at which the ray is outside; on the imaginary axis the region touches |R| = 1
+    # from inside, hence the tolerance
+    first_out = np.argmax(~inside, axis=1)
+    rough = _bisect(d, r[np.maximum(first_out - 1, 0)], r[first_out])
+    phi_f = np.linspace(np.pi / 2, 3 * np.pi / 2, fine)
+    guess = np.interp(phi_f, phi, rough)
+    d_f = np.exp(1j * phi_f)
+    return phi_f, _bisect(d_f, 0.97 * guess, np.minimum(1.03 * guess, 4.0))
 
 
 def boundary_radius(angle: Float[np.ndarray, "..."]) -> Float[np.ndarray, "..."]:
