@@ -58,9 +58,9 @@ def test_per_joint_limits_and_a_sweep_axis_set_the_member_like_the_config_key():
     np.testing.assert_array_equal(np.asarray(p.params.plant.torque_limit), [20.0, 30.0])
     from fjtune.study.axes import set_axes
 
-    batch = set_axes(broadcast(p.params, 2), {"plant.torque_limit": jnp.asarray([25.0, 40.0])})
+    batch = set_axes(broadcast(p.params, 2), {"plant.torque_limit": jnp.asarray([10.0, 20.0])})
     swept = simulate(p, batch).metrics
-    for i, v in enumerate((25.0, 40.0)):
+    for i, v in enumerate((10.0, 20.0)):
         direct = simulate(fjtune.load("two_link", "sim.t_end=1", f"plant.torque_limit={v}")).metrics
         np.testing.assert_array_equal(swept["rms_error"][i], direct["rms_error"][0])
     assert swept["saturated_fraction"][0] > swept["saturated_fraction"][1] > 0
