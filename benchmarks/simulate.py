@@ -1,12 +1,15 @@
-"""Engine throughput on Example 4.2 (two links, 20 s at dt = 1 ms, float64), beside a numba loop.
+"""Engine throughput on Example 4.2 (two links, 20 s at dt = 1 ms, float64), each row beside
+the baseline engine (commit 946fe82: vmap of a per-member scan, see benchmarks/baseline.py)
+measured in the same run, and a numba loop.
 
-    python benchmarks/simulate.py [--batches 1 256 1024 4096] [--montecarlo 1024] [--t-end 20]
+    python benchmarks/simulate.py [--batches 1 256 1024 4096] [--montecarlo 1024 4096] [--t-end 20]
+                                  [--no-baseline] [--dtype float32]
 
-Members differ in their gains (--batches: one perturbation, so one time signature) or are
-Monte-Carlo draws (--montecarlo: every member's perturbation its own, as in a robustness
-study). Each batch size runs in a fresh subprocess so compile time and peak memory are its own.
-Prints trajectory-steps per second, compile time, peak RSS, and the numba baseline's figures
-with the ratio.
+Members differ in their gains (--batches: one perturbation) or are Monte-Carlo draws
+(--montecarlo: every member's perturbation its own, as in a robustness study). Each batch size
+runs in a fresh subprocess so compile time and peak memory are its own. Prints
+trajectory-steps per second, ms per trajectory, compile time, peak RSS, the baseline engine's
+throughput and the speed-up over it, and the numba loop's figures.
 """
 
 from __future__ import annotations
@@ -101,8 +104,9 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 256, 1024, 4096])
     ap.add_argument("--t-end", type=float, default=20.0)
     ap.add_argument("--dtype", default="float64")
-    ap.add_argument("--montecarlo", type=int, nargs="*", default=[1024],
+    ap.add_argument("--montecarlo", type=int, nargs="*", default=[1024, 4096],
                     help="batch sizes of Monte-Carlo draws (distinct perturbations), beside --batches")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the baseline engine's rows")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--members", default="gains", help=argparse.SUPPRESS)
     ap.add_argument("--baseline", action="store_true", help=argparse.SUPPRESS)
@@ -123,13 +127,20 @@ def main() -> None:
     print(f"numba baseline (1 trajectory): {base['steps_per_s']:.3g} steps/s, {base['run_s'] * 1e3:.1f} ms "
           f"per trajectory (+{base['reference_table_s']:.2f} s reference table, {base['compile_s']:.1f} s compile)")
     print(f"{'members':>11} {'batch':>6} {'traj-steps/s':>13} {'ms/trajectory':>14} {'run s':>8} "
-          f"{'compile s':>10} {'peak RSS MB':>12} {'vs numba':>9}")
+          f"{'compile s':>10} {'peak RSS MB':>12} {'vs numba':>9} {'baseline/s':>11} {'vs baseline':>12}")
+    sys.path.insert(0, str(HERE))
+    from baseline import COMMIT, engine_baseline
+
     for members, batches in (("gains", a.batches), ("montecarlo", a.montecarlo)):
         for b in batches:
             r = call("--one", str(b), "--members", members)
+            old = None if a.no_baseline or a.dtype != "float64" else engine_baseline(b, a.t_end, members)
+            tail = (f"{old['steps_per_s']:>11.3g} {r['steps_per_s'] / old['steps_per_s']:>11.2f}x" if old
+                    else f"{'':>11} {'':>12}")
             print(f"{members:>11} {b:>6} {r['steps_per_s']:>13.3g} {r['run_s'] / b * 1e3:>14.2f} {r['run_s']:>8.2f} "
-                  f"{r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['steps_per_s'] / base['steps_per_s']:>8.2f}x",
-                  flush=True)
+                  f"{r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['steps_per_s'] / base['steps_per_s']:>8.2f}x "
+                  + tail, flush=True)
+    print(f"# baseline: the engine of commit {COMMIT} (vmap of a per-member scan), same machine, same run")
 
 
 if __name__ == "__main__":

@@ -1,11 +1,16 @@
-"""Benchmark: a Monte-Carlo sweep of two_link from the command line to all files written.
+"""Benchmark: a sweep of two_link from the command line to every file written, beside the
+baseline engine's (commit 946fe82, benchmarks/baseline.py) and without verification.
 
-    python benchmarks/sweep.py                 # 10,000 samples, 20 s at dt = 1 ms
-    python benchmarks/sweep.py --seeds 1000 --t-end 5 --devices 2 --keep results/runs/bench
+    python benchmarks/sweep.py                          # 10,000 Monte-Carlo samples, 20 s
+    python benchmarks/sweep.py --spec gain_scale        # all six gains x 0.25 ... 256, 16 draws each
+    python benchmarks/sweep.py --seeds 1000 --t-end 5 --runs today unverified
 
-Runs ``python -m fjtune sweep`` as a subprocess (a fresh store, so every chunk is computed) once
-per CPU device count, one device being the baseline, and prints the wall time and the engine's
-share of it, from the run's sweep.json.
+Each run is ``python -m fjtune sweep`` in a subprocess with a fresh store (every chunk is
+computed). Runs: ``today`` (the defaults: the step per member from its stiffness, verdicts
+verified by refinement), ``unverified`` (``sim.verify=false``: what verification costs),
+``baseline`` (the same command with the package of commit 946fe82: fixed 1 ms step, no
+verification). Prints wall time, the engine's share, failures, unresolved and re-run counts
+from each run's sweep.json.
 """
 
 from __future__ import annotations
@@ -21,56 +26,66 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import COMMIT, checkout  # noqa: E402
+
+SPECS = {
+    "montecarlo": lambda a: ["sweep=montecarlo", f"sweep.seeds={a.seeds}"],
+    "gain_scale": lambda a: ["sweep=gain_scale", f"sweep.seeds={a.draws}",
+                             f"sweep.axes=[{{key:gains.scale,start:0.25,stop:{a.scale_max},num:11,log:true}}]"],
+}
+RUNS = {"today": [], "unverified": ["sim.verify=false"], "baseline": None}
 
 
-def sweep(args, devices: int) -> tuple[float, dict]:
-    """(wall time, sweep.json) of one run of the sweep verb on ``devices`` CPU devices."""
+def sweep(a, run: str) -> tuple[float, dict]:
+    """(wall time, sweep.json) of one run of the sweep verb."""
     with tempfile.TemporaryDirectory() as tmp:
-        out = args.keep / f"devices{devices}" if args.keep else Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "fjtune", "sweep", "+experiment=two_link", "sweep=montecarlo",
-               f"sweep.seeds={args.seeds}", f"sim.t_end={args.t_end}", f"sim.dt={args.dt}",
-               f"sweep.store={Path(tmp) / 'store'}", f"hydra.run.dir={out}"]
+        out = Path(tmp) / "run"
+        spec = SPECS[a.spec](a)
+        cmd = [sys.executable, "-m", "fjtune", "sweep", "+experiment=two_link", *spec, f"sim.t_end={a.t_end}",
+               f"sweep.store={Path(tmp) / 'store'}", f"hydra.run.dir={out}", "sim.progress=false"]
+        env = dict(os.environ)
+        if run == "baseline":
+            cwd, env["PYTHONPATH"] = checkout(), str(checkout())
+        else:
+            cwd = REPO
+            cmd += RUNS[run]
         t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=REPO, check=True, env={**os.environ, "FJTUNE_CPU_DEVICES": str(devices)})
+        subprocess.run(cmd, cwd=cwd, check=True, env=env, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
         return wall, json.loads((out / "sweep.json").read_text())
 
 
 def main() -> None:
-    import fjtune
-
-    # This process only launches the command line (which configures itself); configuring it
-    # too keeps every benchmark's setup the same, and changes nothing the children inherit.
-    fjtune.configure()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10_000)
+    ap.add_argument("--spec", choices=tuple(SPECS), default="montecarlo")
+    ap.add_argument("--seeds", type=int, default=10_000, help="montecarlo: draws")
+    ap.add_argument("--draws", type=int, default=16, help="gain_scale: draws per factor")
+    ap.add_argument("--scale-max", type=float, default=256.0, help="gain_scale: the largest factor")
     ap.add_argument("--t-end", type=float, default=20.0)
-    ap.add_argument("--dt", type=float, default=1e-3)
-    ap.add_argument("--devices", type=int, nargs="*", default=sorted({1, len(os.sched_getaffinity(0))}),
-                    help="CPU device counts to run (FJTUNE_CPU_DEVICES); default: 1 (the baseline) and one per core")
-    ap.add_argument("--keep", type=Path, default=None, help="directory to keep the runs in (default: a temporary one)")
-    args = ap.parse_args()
-    print(f"# fjtune sweep benchmark: {platform.processor() or platform.machine()}, "
-          f"{len(os.sched_getaffinity(0))} cores, {time.strftime('%Y-%m-%d %H:%M')}", flush=True)
-    rows = []
-    for devices in args.devices:
-        wall, rec = sweep(args, devices)
-        t = rec["timings"]
-        engine, compile_ = t["engine_s"], t["engine_compile_s"]
-        rows.append((devices, wall, rec))
-        print(f"\n{rec['samples']} samples of two_link, {args.t_end:g} s at dt={args.dt:g}, "
-              f"{rec['devices']} {rec['backend']} device(s), chunks of {rec['chunks']['size']}:")
-        print(f"  wall {wall:.1f} s (command line to all files written); verb {t['total_s']:.1f} s")
-        print(f"  engine {engine:.1f} s = {100 * engine / wall:.0f}% of wall "
-              f"(compile {compile_:.1f} s, run {t['engine_run_s']:.1f} s, "
-              f"{rec['samples'] / max(t['engine_run_s'], 1e-9):.0f} samples/s)")
-        print(f"  drawing {t.get('draw_s', 0):.1f} s, tables {t.get('write_s', 0):.1f} s, "
-              f"figures {t.get('figures_s', 0):.1f} s", flush=True)
-    if len(rows) > 1:
-        base = rows[0][1]
-        print("\ndevices  wall s  vs " + f"{rows[0][0]} device(s)")
-        for devices, wall, _ in rows:
-            print(f"{devices:>7} {wall:>7.1f}  {base / wall:.2f}x")
+    ap.add_argument("--runs", nargs="*", choices=tuple(RUNS), default=list(RUNS))
+    a = ap.parse_args()
+    print(f"# fjtune sweep benchmark ({a.spec}): {platform.processor() or platform.machine()}, "
+          f"{len(os.sched_getaffinity(0))} cores, {time.strftime('%Y-%m-%d %H:%M')}; baseline = commit {COMMIT}",
+          flush=True)
+    rows = {}
+    for run in a.runs:
+        wall, rec = sweep(a, run)
+        t, s = rec["timings"], rec["summary"]
+        rows[run] = wall
+        print(f"\n{run}: {rec['samples']} samples, {a.t_end:g} s, {rec['devices']} {rec['backend']} device(s), "
+              f"chunks of {rec['chunks']['size']}")
+        print(f"  wall {wall:.1f} s (command line to every file written); verb {t['total_s']:.1f} s; engine "
+              f"{t['engine_s']:.1f} s (compile {t['engine_compile_s']:.1f} s)")
+        print(f"  failures {s['failures']}, unresolved {s.get('unresolved', '-')}, re-run {s.get('verified', '-')}, "
+              f"outside the stability region {s.get('outside_region', '-')}, largest bound change under "
+              f"refinement {s.get('bound_change_max', '-')}; ultimate bound median {s['ultimate_bound_median']:.4g}",
+              flush=True)
+    print("\nrun          wall s   vs " + a.runs[0])
+    for run, wall in rows.items():
+        print(f"{run:<12} {wall:>7.1f}  {rows[a.runs[0]] / wall:.2f}x")
+    if "today" in rows and "unverified" in rows:
+        print(f"verification costs {rows['today'] / rows['unverified']:.2f}x the unverified sweep")
 
 
 if __name__ == "__main__":

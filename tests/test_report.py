@@ -115,7 +115,7 @@ def test_results_dir_env(monkeypatch, tmp_path):
 
 def test_tiny_report_readme_links_exist(tmp_path):
     sizes = report.Sizes(scale=(0.5, 300.0, 2), scale_seeds=4, gain_points=2, gain_seeds=4, map_points=2,
-                         map_seeds=2, montecarlo_seeds=8, chunk=8)
+                         map_seeds=2, montecarlo_seeds=8, certified=(), chunk=8)
     report.build_report(tmp_path, sizes, cases=("single_link",), examples=("single_link",),
                         overrides=("sim.t_end=0.2", FAST_THEORY))
     text = (tmp_path / "README.md").read_text()
@@ -126,3 +126,30 @@ def test_tiny_report_readme_links_exist(tmp_path):
     assert "NOT certified" in text
     header = (tmp_path / "tables" / "single_link_scale.csv").read_text().splitlines()[0]
     assert {"certified_tight", "min_ratio_tight", "mu_printed"} <= set(header.split(","))
+
+
+def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
+    """The certified-gains study: the design min_gains_joint finds is certified (checked again
+    here by certify with the design's own constants, an independent call), the scaled designs are
+    simulated with auto steps and verification, and the figure draws mu above the measured max."""
+    overrides = ("sim.t_end=0.2", FAST_THEORY, "check.search_steps=200", "check.search_starts=2",
+                 "check.search_time_grid=64")
+    sizes = report.Sizes(certified=(1.0, 2.0), certified_seeds=2, chunk=8)
+    studies = report.certified_studies("single_link", sizes, overrides, tmp_path / "store")
+    assert set(studies) == {"tight", "printed"}
+    for mode, (cfg, grid, results, theory, design) in studies.items():
+        k = np.array([design["gains"][g] for g in GAIN_NAMES])
+        c = jnp.asarray([design["constants"][n] for n in CONSTANT_NAMES])
+        again = certify(bounds_from_config(cfg), jnp.asarray(k[None]), c, delta_mode=mode)
+        assert bool(again["certified"][0]), mode  # the design is certified
+        assert bool(theory["certified"][0])  # and the study's column says so at factor 1
+        ok = fjtune.Status.is_ok(results["status"])
+        assert ok.all(), fjtune.Status.labels(results["status"])  # bounded at the auto step
+        assert np.all(results["dt"] < 1e-3)  # gains in the thousands: smaller steps than 1 ms
+        mu = float(theory["mu"][0])
+        assert mu > np.max(results["ultimate_bound"][: grid.per_point])  # the bound holds, loosely
+    fig = theory_figures.mu_beside_measured(
+        report.bands(grid.sample_points[:, 0], results["ultimate_bound"], results["status"]), theory, mode,
+        design["gains"], "t")
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("mu" in s for s in labels), labels

@@ -1,9 +1,11 @@
 """What a controller is: a small pure object with an ``init`` and a ``step``.
 
 A controller sees only measurements (q1, q2), the reference and the nominal model. It has a
-continuous state ``c`` (integrated with the plant; its derivative comes from ``step``) and a
+continuous state ``c`` (a tuple of arrays, integrated with the plant; its derivative comes from
+``step`` in the same structure) and a
 discrete state ``z`` (updated by ``sample`` at grid points, e.g. a sample-and-hold). The plant
-never knows which controller drives it.
+never knows which controller drives it. Every function acts elementwise on trailing batch axes
+(q1 of shape (n, B)): the engine calls them on whole-batch vectors.
 """
 
 from __future__ import annotations
@@ -30,11 +32,12 @@ class Nominal:
 class Controller(Protocol):
     def continuous_size(self, n: int) -> int: ...
 
-    def init(self, q1, q2, ref: RefSample, gains, eta0, sample_time) -> tuple[Array, Any]:
-        """(c0, z0) at t = 0."""
+    def init(self, q1, q2, ref: RefSample, gains, eta0, sample_time) -> tuple[Any, Any]:
+        """(c0, z0) at t = 0: the continuous state (a tuple of arrays, () if none) and the
+        discrete state."""
 
-    def step(self, q1, q2, c, z, ref: RefSample, gains, nom: Nominal) -> tuple[Array, Array]:
-        """(u, dc/dt) at one time."""
+    def step(self, q1, q2, c, z, ref: RefSample, gains, nom: Nominal) -> tuple[Array, Any]:
+        """(u, dc/dt) at one time; dc/dt has the structure of c."""
 
     def sample(self, k, dt, q1, q2, z, sample_time) -> Any:
         """Discrete update after the step that ends at grid point k (t = k dt)."""

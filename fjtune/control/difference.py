@@ -17,14 +17,14 @@ from .base import Nominal
 
 @dataclasses.dataclass(frozen=True)
 class DifferenceController:
-    """No continuous state; discrete state z = (q1 at the last sample, q2 there, v1, v2)."""
+    """No continuous state (c = ()); discrete state z = (q1 at the last sample, q2 there, v1, v2)."""
 
     def continuous_size(self, n: int) -> int:
         return 0
 
     def init(self, q1, q2, ref: RefSample, gains, eta0, sample_time):
         zero = jnp.zeros_like(q1)
-        return jnp.zeros((0,) + q1.shape[1:], q1.dtype), (q1, q2, zero, zero)
+        return (), (q1, q2, zero, zero)
 
     def step(self, q1, q2, c, z, ref: RefSample, gains, nom: Nominal):
         k1, k2, k3, k4 = gains[0], gains[1], gains[3], gains[4]
@@ -34,7 +34,7 @@ class DifferenceController:
         x4sn = ref.F0_d / nom.K0 - k3 * xb3n  # (21): the paper prints F0'' here
         xb4n = v2 - x4sn
         u = nom.B0 * v2 - nom.K0 * (q1 - q2) + nom.J0 * (ref.F0_dd / nom.K0 - k4 * xb4n)
-        return u, jnp.zeros((0,) + q1.shape[1:], q1.dtype)
+        return u, ()
 
     def sample(self, k, dt, q1, q2, z, sample_time):
         stride = jnp.maximum(jnp.round(sample_time / dt).astype(jnp.int32), 1)

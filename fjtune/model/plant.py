@@ -105,29 +105,24 @@ class Plant:
     def delayed_forces(self, x_tau1, x_tau2, p: PlantParams):
         """(H1(x(t - tau1)), H2(x(t - tau2))) of eqs. (1)-(2), scaled by the delayed-term scale.
 
-        ``x_tau1`` needs only [q1, q1'] (H1 reads no actuator state); ``x_tau2`` is the whole
-        delayed state. Both are computed once per time point: the RK4 stages at the same time
-        share them.
+        ``x_tau1`` = (q1, q1') delayed by tau1 (H1 reads no actuator state); ``x_tau2`` =
+        (q1, q1', q2, q2') delayed by tau2. Both are computed once per time point: the RK4
+        stages at the same time share them.
         """
-        n = self.n
         s_h = p.scales[1]
-        h1 = s_h * self.h1(x_tau1[:n], x_tau1[n : 2 * n])
-        h2 = s_h * self.h2(x_tau2[:n], x_tau2[n : 2 * n], x_tau2[2 * n : 3 * n], x_tau2[3 * n :])
-        return h1, h2
+        return s_h * self.h1(*x_tau1), s_h * self.h2(*x_tau2)
 
     def saturate(self, u, p: PlantParams):
         """The torque that reaches the joints: u clipped to +-torque_limit (inf: u itself, exactly)."""
         return jnp.clip(u, -p.torque_limit, p.torque_limit)
 
-    def accelerations(self, th, x, u, h1, h2, modes, p: PlantParams):
-        """(q1'', q2'') of eqs. (1)-(2) for state x = [q1, q1', q2, q2'] and commanded input u.
+    def accelerations(self, th, q1, q1d, q2, q2d, u, h1, h2, modes, p: PlantParams):
+        """(q1'', q2'') of eqs. (1)-(2) at the state (q1, q1', q2, q2') under commanded input u.
 
         ``th`` = theta(t), the parameters at this time; ``h1``, ``h2``: :meth:`delayed_forces`;
         ``modes`` = (s1, s2, sw): the signs used for sgn(q1'), sgn(q2') and sgn(sin w t). The
         actuator sees u saturated at the torque limit (:meth:`saturate`).
         """
-        n = self.n
-        q1, q1d, q2, q2d = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         s_d = p.scales[2]
         s1, s2, sw = modes
         M = self.inertia(q1, th)
@@ -139,13 +134,11 @@ class Plant:
         q2dd = (self.saturate(u, p) + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)  # (2)
         return q1dd, q2dd
 
-    def switch_jump(self, th, x, modes, dmodes, p: PlantParams):
+    def switch_jump(self, th, q1, q1d, q2d, modes, dmodes, p: PlantParams):
         """Change of (q1'', q2'') when the switching inputs move by ``dmodes``.
 
         Exact because d1, d2 are affine in the switching signals.
         """
-        n = self.n
-        q1, q1d, q2d = x[:n], x[n : 2 * n], x[3 * n :]
         moved = tuple(m + dm for m, dm in zip(modes, dmodes))
         s_d = p.scales[2]
         dd1 = s_d * (self.d1(q1d, q2d, *moved, p.dist_coef) - self.d1(q1d, q2d, *modes, p.dist_coef))

@@ -19,6 +19,7 @@ import os
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, gains_of, load
@@ -31,7 +32,8 @@ from ..sim.status import Status
 from ..study.sweep import compute, prepare
 from ..study.tables import bands, csv_text, point_rows
 from ..study.theory_columns import THEORY_COLUMNS, theory_columns
-from ..theory import bounds_from_config
+from ..theory import CONSTANT_NAMES, bounds_from_config
+from ..theory.certificate import constants_of, mode_point
 from . import sweep_figures, theory_figures
 from .panels import paper_panels
 from .readme import readme
@@ -56,6 +58,8 @@ class Sizes:
     map_points: int = 7
     map_seeds: int = 8
     montecarlo_seeds: int = 256
+    certified: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0)  # the certified design times these factors
+    certified_seeds: int = 8
     chunk: int = 128  # one chunk size everywhere: one compiled program per example
 
 
@@ -118,6 +122,32 @@ def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], stor
             for name, (axes, seeds) in specs.items()}
 
 
+def certified_design(example: str, mode: str, overrides: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(gains, free constants) of the smallest design Theorem 3.1 certifies in delta mode
+    ``mode``: ``check.mode=min_gains_joint`` (gains and constants searched together)."""
+    cfg = load(example, "check.mode=min_gains_joint", f"check.delta_mode={mode}", *overrides).config
+    k, c, _ = mode_point(cfg, bounds_from_config(cfg), jnp.asarray(gains_of(cfg)), constants_of(cfg))
+    return np.asarray(k), np.asarray(c)
+
+
+def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path) -> dict:
+    """Per delta mode: the certified design scaled up along its ray, Monte-Carlo draws at each
+    factor (auto steps, verification on: these gains are in the thousands), and the theorem's
+    columns with the design's own constants. mode -> (config, grid, results, theory, design)."""
+    out = {}
+    for mode in DELTA_MODES:
+        k, c = certified_design(example, mode, overrides)
+        gains = [f"gains.{g}={v!r}" for g, v in zip(GAIN_NAMES, k)]
+        consts = [f"check.constants.{n}={v!r}" for n, v in zip(CONSTANT_NAMES, c)]
+        cfg, grid, results = sweep(example, f"report_certified_{mode}", {"gains.scale": np.asarray(sizes.certified)},
+                                   sizes.certified_seeds, sizes, (*gains, *consts, f"check.delta_mode={mode}", *overrides),
+                                   store)
+        theory = theory_columns(cfg, grid.per_point_value(results["gains"]))
+        out[mode] = (cfg, grid, results, theory, {"gains": dict(zip(GAIN_NAMES, map(float, k))),
+                                                  "constants": dict(zip(CONSTANT_NAMES, map(float, c)))})
+    return out
+
+
 def theory_by_mode(cfg: Config, gains: np.ndarray) -> dict[str, dict]:
     """theory_columns in every delta mode (one certify call each over all the gain vectors)."""
     bounds = bounds_from_config(cfg)
@@ -137,8 +167,8 @@ def summary_rows(grid, results: dict, theory: dict[str, dict]) -> list[dict]:
 def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> dict:
     """Figures and tables of one example; returns the numbers the README states."""
     cfg0 = studies["scale"][0]
-    names = list(studies)
-    gains = [g.per_point_value(r["gains"]) for _, g, r in studies.values()]
+    names = [n for n in studies if n != "certified"]
+    gains = [studies[n][1].per_point_value(studies[n][2]["gains"]) for n in names]
     paper = gains_of(cfg0)[None]  # as simulated
     # one certify call per mode for every point of every study, plus the paper's gains
     flat = theory_by_mode(cfg0, np.concatenate([*gains, paper]))
@@ -147,7 +177,8 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
               for i, n in enumerate(names)}
     facts = {"paper": {m: {c: th[c][-1].item() for c in THEORY_COLUMNS} for m, th in flat.items()},
              "any_certified": bool(any(th["certified"].any() for th in flat.values()))}
-    for name, (cfg, grid, results) in studies.items():
+    for name in names:
+        cfg, grid, results = studies[name]
         write_text(tabdir / f"{example}_{name}.csv", csv_text(summary_rows(grid, results, theory[name])))
     title = lambda what: f"{example}: {what}"
     for name in ("scale", *GAIN_NAMES):
@@ -159,8 +190,12 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
         save_figure(fig, figdir / f"{example}_bound_vs_{name}.png", dpi=DPI)
         if name == "scale":
             ok_all = band["failures"] == 0
+            change = np.asarray(results.get("bound_change", np.full(1, np.nan)), float)
             facts["scale"] = {"x": band["x"], "median": band["median"], "failures": band["failures"],
-                              "count": band["count"],
+                              "count": band["count"], "unresolved": band["unresolved"],
+                              "verified": int(np.sum(results.get("verified", 0))),
+                              "dt_min": float(np.min(results["dt"])) if "dt" in results else None,
+                              "bound_change_max": float(np.nanmax(change)) if np.isfinite(change).any() else None,
                               "all_ok": [float(band["x"][ok_all].min()), float(band["x"][ok_all].max())]
                               if ok_all.any() else None,
                               "min_ratio": {m: float(np.max(th["min_ratio"])) for m, th in theory[name].items()}}
@@ -183,6 +218,20 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     facts["montecarlo"] = {"samples": grid.n_samples, "failed": int((~good).sum()),
                            "ub_median": float(np.median(ub)) if ub.size else None,
                            "ub_p95": float(np.percentile(ub, 95)) if ub.size else None}
+    facts["certified"] = {}
+    for mode, (cfg, grid, results, theory, design) in studies.get("certified", {}).items():
+        band = bands(grid.sample_points[:, 0], results["ultimate_bound"], results["status"])
+        fig = theory_figures.mu_beside_measured(band, theory, f"{mode} deltas", design["gains"],
+                                                title(f"Theorem 3.1's mu beside the measured bound on certified gains "
+                                                      f"({grid.per_point} plants per point)"))
+        save_figure(fig, figdir / f"{example}_certified_{mode}.png", dpi=DPI)
+        write_text(tabdir / f"{example}_certified_{mode}.csv", csv_text(
+            [r | {c: theory[c][p].item() for c in THEORY_COLUMNS} for p, r in enumerate(point_rows(grid, results))]))
+        mu, top = np.asarray(theory["mu"], float), np.asarray(band["max"], float)
+        facts["certified"][mode] = {**design, "factors": band["x"], "certified": np.asarray(theory["certified"]),
+                                    "mu": mu, "measured_max": top, "failures": band["failures"],
+                                    "unresolved": band["unresolved"],
+                                    "orders_vacuous": np.log10(mu / top)}
     return facts
 
 
@@ -198,6 +247,8 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     facts = {"cases": {n: m for n, (_, _, m) in runs.items()}, "examples": {}}
     for ex in examples:
         studies = example_studies(ex, sizes, overrides, out / "runs" / "store")
+        if sizes.certified:
+            studies["certified"] = certified_studies(ex, sizes, overrides, out / "runs" / "store")
         facts["examples"][ex] = example_report(ex, studies, figdir, tabdir)
     facts["seconds"] = time.perf_counter() - start
     facts["sizes"] = dataclasses.asdict(sizes)

@@ -45,18 +45,37 @@ def readme(f: dict) -> str:
         sc = e["scale"]
         fails = ", ".join(f"{x:.3g}: {k}/{c}" for x, k, c in zip(sc["x"], sc["failures"], sc["count"]) if k)
         best = int(np.nanargmin(sc["median"])) if np.isfinite(sc["median"]).any() else None
+        unres = ", ".join(f"{x:.3g}: {k}/{c}" for x, k, c in zip(sc["x"], sc["unresolved"], sc["count"]) if k)
         lines += [f"## {ex}", "", f"![{ex} scale](figures/{ex}_bound_vs_scale.png)", "",
                   f"Ultimate bound against a common factor on all six gains ({s['scale_seeds']} random plants per "
                   f"point) beside the theorem: every plant stays bounded for factors "
                   + ("in no studied point" if sc["all_ok"] is None else f"{_g(sc['all_ok'][0])} to {_g(sc['all_ok'][1])}")
-                  + f", samples diverge elsewhere (factor: failed/total {fails or 'none'}; "
-                  + ("too low gains lose the delayed loop, and " if sc["all_ok"] and sc["failures"][0] else "")
-                  + "towards the high gains the theorem asks for the loop or its dt = 1 ms "
-                  f"integration goes unstable, which this study does not separate); the median bound is smallest at "
-                  f"factor {_g(None if best is None else float(sc['x'][best]))}"
+                  + f"; verified failures (factor: failed/total) {fails or 'none'}"
+                  + (f", unresolved {unres}" if unres else "")
+                  + ". Each member's step is chosen from its stiffness (down to "
+                  f"{_g(sc['dt_min'])} s at the highest gains, where a fixed 1 ms step leaves RK4's stability "
+                  "region), and every failure, every thin-margin member and a random 2 % are re-run at a quarter "
+                  f"of the step ({sc['verified']} re-run; the largest change of a bound under refinement "
+                  f"{_g(sc['bound_change_max'])}): the crosses that a fixed 1 ms step drew at high gains were the "
+                  "integrator's and are gone" + (", and the remaining ones diverge at two steps inside the region"
+                                                 if fails else "") + ". "
+                  + ("Too low gains lose the delayed loop. " if sc["all_ok"] and sc["failures"][0] else "")
+                  + f"The median bound is smallest at factor {_g(None if best is None else float(sc['x'][best]))}"
                   f" ({_g(None if best is None else float(sc['median'][best]))} rad), while the theorem's smallest "
                   f"ratio (bottom) peaks at {_g(max(sc['min_ratio'].values()))} and falls as the gains grow, "
-                  f"{'reaching' if max(sc['min_ratio'].values()) >= 1 else 'never reaching'} 1.", ""]
+                  f"{'reaching' if max(sc['min_ratio'].values()) >= 1 else 'never reaching'} 1 with the "
+                  "configured constants.", ""]
+        for mode, cert in e.get("certified", {}).items():
+            orders = np.asarray(cert["orders_vacuous"], float)
+            k = ", ".join(f"{g} {v:.4g}" for g, v in cert["gains"].items())
+            lines += [f"![{ex} certified {mode}](figures/{ex}_certified_{mode}.png)", "",
+                      f"Theorem 3.1 where it certifies ({mode} deltas): the smallest certified design "
+                      f"(`check.mode=min_gains_joint`: {k}) scaled by {', '.join(f'{x:g}' for x in cert['factors'])}; "
+                      f"certified at {int(np.sum(cert['certified']))}/{len(cert['factors'])} of them. mu lies "
+                      + (f"{np.nanmin(orders):.1f} to {np.nanmax(orders):.1f} orders of magnitude above the measured "
+                         "maximum bound" if np.isfinite(orders).any() else "nowhere beside a finite measured bound")
+                      + f" (verified failures: {int(np.sum(cert['failures']))}, unresolved: "
+                      f"{int(np.sum(cert['unresolved']))}).", ""]
         for g in GAIN_NAMES:
             lines += [f"![{ex} {g}](figures/{ex}_bound_vs_{g}.png)", "",
                       f"Ultimate bound against {g} alone (the paper's value / {s['span']:g} … x {s['span']:g}, "

@@ -24,12 +24,16 @@ def bound_against_axis(band: dict, key: str, log_x: bool, title: str = ""):
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     rate = band["failures"] / np.maximum(band["count"], 1)
-    axf.plot(x, rate, "s-", color="tab:red", ms=4)
+    axf.plot(x, rate, "s-", color="tab:red", ms=4, label="verified failures")
     for xi, r, f, n in zip(x, rate, band["failures"], band["count"]):
         if f:
             axf.annotate(f"{f}/{n}", (xi, r), xytext=(0, 3), textcoords="offset points", fontsize=7, ha="center")
+    if "unresolved" in band and np.any(band["unresolved"]):  # step-dependent verdicts, apart
+        axf.plot(x, band["unresolved"] / np.maximum(band["count"], 1), "$?$", color="tab:orange", ms=8,
+                 label="unresolved")
+        axf.legend(fontsize=7)
     axf.set_ylim(0, 1.15)
-    axf.set_ylabel("failure rate")
+    axf.set_ylabel("fraction")
     axf.set_xlabel(key)
     if log_x:
         axf.set_xscale("log")

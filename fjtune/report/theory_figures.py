@@ -48,10 +48,17 @@ def bound_and_theory(band: dict, theory: dict[str, dict], key: str, title: str =
     if failed.any():
         # axis-relative height: diverged samples have no finite bound to plot
         ax.plot(x[failed], np.full(failed.sum(), 0.96), "x", color="tab:red", ms=8, mew=2,
-                transform=ax.get_xaxis_transform(), label="samples diverge (failed/total)")
+                transform=ax.get_xaxis_transform(), label="verified failures (failed/total)")
         for xi, f, n in zip(x[failed], band["failures"][failed], band["count"][failed]):
             ax.annotate(f"{f}/{n}", (xi, 0.96), xycoords=ax.get_xaxis_transform(), xytext=(0, -12),
                         textcoords="offset points", fontsize=7, ha="center", color="tab:red")
+    unresolved = np.asarray(band.get("unresolved", np.zeros_like(band["failures"]))) > 0
+    if unresolved.any():  # the verdict changed with the step: not a failure of the controller
+        ax.plot(x[unresolved], np.full(unresolved.sum(), 0.88), "$?$", color="tab:orange", ms=9,
+                transform=ax.get_xaxis_transform(), label="unresolved by refinement (n/total)")
+        for xi, u, n in zip(x[unresolved], np.asarray(band["unresolved"])[unresolved], band["count"][unresolved]):
+            ax.annotate(f"{u}/{n}", (xi, 0.88), xycoords=ax.get_xaxis_transform(), xytext=(0, -12),
+                        textcoords="offset points", fontsize=7, ha="center", color="tab:orange")
     none_certified = []
     for (mode, th), color in zip(theory.items(), THEORY_COLORS):
         cert = np.asarray(th["certified"], bool)
@@ -121,5 +128,50 @@ def bounded_fraction_map(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"],
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="upper left")
     ax.set_title(f"{title}\n({note})", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def mu_beside_measured(band: dict, theory: dict, mode: str, design: dict, title: str = ""):
+    """Theorem 3.1's ultimate bound mu and the measured ultimate bound on one log axis along a
+    ray of certified gains (``band["x"]``: the factor on the certified design ``design``).
+
+    Measured: the p5-p95 band, median and max over the bounded samples; physical failures and
+    unresolved samples marked separately. mu where certified, with how many orders of magnitude
+    it lies above the measured max written beside each point.
+    """
+    x = band["x"]
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    ax.fill_between(x, band["p5"], band["p95"], alpha=0.25, label="measured p5-p95")
+    ax.plot(x, band["median"], "o-", lw=1.5, label="measured median")
+    ax.plot(x, band["max"], "v", ms=5, label="measured max")
+    cert = np.asarray(theory["certified"], bool)
+    mu = np.asarray(theory["mu"], float)
+    if cert.any():
+        ax.plot(x[cert], mu[cert], "s--", color="tab:green", lw=1.5, label=f"Theorem 3.1 mu ({mode})")
+        for xi, m, top in zip(x[cert], mu[cert], np.asarray(band["max"])[cert]):
+            if np.isfinite(top) and top > 0:
+                ax.annotate(f"x10^{np.log10(m / top):.1f}", (xi, m), xytext=(4, 4), textcoords="offset points",
+                            fontsize=7, color="tab:green")
+    else:
+        ax.plot([], [], " ", label="the scaled design is not certified here")
+    for key, marker, color, label in (("failures", "x", "tab:red", "samples failed (failed/total)"),
+                                      ("unresolved", "$?$", "tab:orange", "unresolved by refinement")):
+        hit = np.asarray(band[key]) > 0
+        if hit.any():
+            ax.plot(x[hit], np.full(hit.sum(), 0.96 if key == "failures" else 0.9), marker, color=color, ms=8,
+                    transform=ax.get_xaxis_transform(), label=label)
+            for xi, f, n in zip(x[hit], np.asarray(band[key])[hit], band["count"][hit]):
+                ax.annotate(f"{f}/{n}", (xi, 0.96 if key == "failures" else 0.9), xycoords=ax.get_xaxis_transform(),
+                            xytext=(0, -12), textcoords="offset points", fontsize=7, ha="center", color=color)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("factor on the smallest certified gains")
+    ax.set_ylabel("ultimate bound |e| [rad]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="center right")
+    k = " ".join(f"{g}={v:.3g}" for g, v in design.items())
+    ax.set_title(f"{title}\ncertified design ({mode}): {k}", fontsize=8)
     fig.tight_layout()
     return fig

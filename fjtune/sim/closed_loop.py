@@ -22,14 +22,52 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
+import jax
 import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
 
 from ..control.base import Controller, Nominal
 from ..model.plant import Plant
 from ..model.reference import RefSample
 from . import hermite
 from .problem import SimParams
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """The continuous state of the closed loop, component by component (no concatenations in
+    the step): the plant's q1, q1', q2, q2' (each (n, ...)) and the controller's ``c``. A
+    State of derivatives has the same structure."""
+
+    q1: Array
+    q1d: Array
+    q2: Array
+    q2d: Array
+    c: Any = ()
+
+    @property
+    def x(self) -> tuple:
+        """The plant state (q1, q1', q2, q2')."""
+        return self.q1, self.q1d, self.q2, self.q2d
+
+    def rows(self) -> Array:
+        """All components stacked, (S, ...): for Jacobians and tables."""
+        return jnp.concatenate(jax.tree.leaves(self), axis=0)
+
+    def from_rows(self, rows: Array) -> State:
+        """The inverse of :meth:`rows` (self gives the structure)."""
+        leaves, treedef = jax.tree.flatten(self)
+        cuts = np.cumsum([a.shape[0] for a in leaves])[:-1]
+        return jax.tree.unflatten(treedef, jnp.split(rows, cuts, axis=0))
+
+
+def axpy(a, x: State, y: State) -> State:
+    """y + a x, component by component (RK4's combinations)."""
+    return jax.tree.map(lambda xi, yi: yi + a * xi, x, y)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,80 +81,68 @@ class ClosedLoop:
     def n(self) -> int:
         return self.plant.n
 
-    @property
-    def size(self) -> int:
-        """Length of the continuous state y = [x, c]: the plant's 4n and the controller's."""
-        return 4 * self.n + self.controller.continuous_size(self.n)
-
     def nominal(self, p: SimParams) -> Nominal:
         th0, pl = p.plant.theta0, self.plant
         return Nominal(K0=pl.stiffness(th0), J0=pl.actuator_inertia(th0), B0=pl.damping(th0))
 
-    def derivative(self, y, theta, ref: RefSample, h1, h2, modes, z, nom: Nominal, p: SimParams):
-        """(dy/dt, u) of the closed loop at one time: the controller's u and dc/dt, then the
-        plant's (1)-(2) under u. ``h1``, ``h2``: the delayed forces at this time."""
-        n = self.n
-        x, c = y[: 4 * n], y[4 * n :]
-        u, dc = self.controller.step(x[:n], x[2 * n : 3 * n], c, z, ref, p.gains, nom)
-        q1dd, q2dd = self.plant.accelerations(theta, x, u, h1, h2, modes, p.plant)
-        return jnp.concatenate([x[n : 2 * n], q1dd, x[3 * n :], q2dd, dc]), u
+    def derivative(self, y: State, theta, ref: RefSample, h1, h2, modes, z, nom: Nominal, p: SimParams):
+        """(dy/dt, u) of the closed loop at one time: the controller's u and dc/dt (12)-(27),
+        then the plant's (1)-(2) under u. ``h1``, ``h2``: the delayed forces at this time."""
+        u, dc = self.controller.step(y.q1, y.q2, y.c, z, ref, p.gains, nom)
+        q1dd, q2dd = self.plant.accelerations(theta, *y.x, u, h1, h2, modes, p.plant)
+        return State(q1=y.q1d, q1d=q1dd, q2=y.q2d, q2d=q2dd, c=dc), u
 
-    def blind_modes(self, t, x):
+    def blind_modes(self, t, y: State):
         """sgn of the velocities and of sin(w t) at this very point (sgn 0 = 0)."""
-        n = self.n
-        return (jnp.sign(x[n : 2 * n]), jnp.sign(x[3 * n :]), jnp.sign(jnp.sin(self.plant.square_wave_freq * t)))
+        return jnp.sign(y.q1d), jnp.sign(y.q2d), jnp.sign(jnp.sin(self.plant.square_wave_freq * t))
 
     def initial_state(self, p: SimParams, ref0: RefSample):
         """(y0, z0) at t = 0: the plant's x0 and the controller's initial state."""
         n, x0 = self.n, p.x0
-        c0, z0 = self.controller.init(x0[:n], x0[2 * n : 3 * n], ref0, p.gains, p.eta0, p.sample_time)
-        return jnp.concatenate([x0, c0]), z0
+        q1, q1d, q2, q2d = x0[:n], x0[n : 2 * n], x0[2 * n : 3 * n], x0[3 * n :]
+        c0, z0 = self.controller.init(q1, q2, ref0, p.gains, p.eta0, p.sample_time)
+        return State(q1=q1, q1d=q1d, q2=q2, q2d=q2d, c=c0), z0
 
-    def initial_modes(self, y0, theta0, ref0: RefSample, h1, h2, z0, nom: Nominal, p: SimParams, blind: bool):
+    def initial_modes(self, y0: State, theta0, ref0: RefSample, h1, h2, z0, nom: Nominal, p: SimParams, blind: bool):
         """The switching signals held over the first step.
 
         sgn(0) at t = 0: the sign the velocity takes as it leaves 0 (that of the acceleration
         computed with sgn(0) = 0); the square wave takes its value on (0, pi/w).
         """
-        n = self.n
-        x0 = y0[: 4 * n]
         if blind:
-            return self.blind_modes(0.0, x0)
-        one, zero = jnp.ones((), y0.dtype), jnp.zeros(n, y0.dtype)
+            return self.blind_modes(0.0, y0)
+        one, zero = jnp.ones((), y0.q1.dtype), jnp.zeros_like(y0.q1)
         a0, _ = self.derivative(y0, theta0, ref0, h1, h2, (zero, zero, one), z0, nom, p)
-        v0 = jnp.concatenate([x0[n : 2 * n], x0[3 * n :]])
-        lean = jnp.concatenate([a0[n : 2 * n], a0[3 * n : 4 * n]])
-        sv = jnp.where(v0 != 0, jnp.sign(v0), jnp.where(lean < 0, -1.0, 1.0)).astype(y0.dtype)
-        return sv[:n], sv[n:], one
+        lean = lambda v, a: jnp.where(v != 0, jnp.sign(v), jnp.where(a < 0, -1.0, 1.0)).astype(v.dtype)
+        return lean(y0.q1d, a0.q1d), lean(y0.q2d, a0.q2d), one
 
     def first_switch(self, dtype):
         """Time of the square wave's first switch."""
         return jnp.asarray(math.pi / self.plant.square_wave_freq, dtype)
 
-    def place_switches(self, t, h, x, fx0, x1, fx1, modes, next_switch, theta1, p: SimParams):
+    def place_switches(self, t, h, y0: State, f0: State, y1: State, f1: State, modes, next_switch, theta1,
+                       p: SimParams):
         """Correct the frozen-mode step [t, t + h] for switches inside it; returns
-        (x1, modes, next_switch). ``fx0``, ``fx1``: dx/dt at both ends with the held modes."""
-        n = self.n
-        vel = lambda a: jnp.concatenate([a[n : 2 * n], a[3 * n : 4 * n]])
-        v0, a0, v1, a1 = vel(x), vel(fx0), vel(x1), vel(fx1)
-        mv = jnp.concatenate([modes[0], modes[1]])
-        crossed = (v1 * mv) < 0
-        theta_v = hermite.root(v0, h * a0, v1, h * a1)
+        (y1, modes, next_switch). ``f0``, ``f1``: dy/dt at both ends with the held modes."""
+        s1, s2, sw = modes
+
+        def crossing(v0, a0, v1, a1, m):
+            crossed = (v1 * m) < 0
+            theta = hermite.root(v0, h * a0, v1, h * a1)
+            return crossed, jnp.where(crossed, (1 - theta) * h, 0.0)
+
+        c1, rest1 = crossing(y0.q1d, f0.q1d, y1.q1d, f1.q1d, s1)
+        c2, rest2 = crossing(y0.q2d, f0.q2d, y1.q2d, f1.q2d, s2)
         sw_crossed = next_switch <= t + h
-        theta_sw = jnp.clip((next_switch - t) / h, 0.0, 1.0)
-        rest_v = jnp.where(crossed, (1 - theta_v) * h, 0.0)
-        rest_sw = jnp.where(sw_crossed, (1 - theta_sw) * h, 0.0)
-        dv = -2 * mv  # change of each velocity sign
-        dsw = -2 * modes[2]
+        rest_sw = jnp.where(sw_crossed, (1 - jnp.clip((next_switch - t) / h, 0.0, 1.0)) * h, 0.0)
 
-        def jump(w_v, w_sw):
-            dm = ((dv * w_v)[:n], (dv * w_v)[n:], dsw * w_sw)
-            return self.plant.switch_jump(theta1, x1, modes, dm, p.plant)
+        def jump(w1, w2, w_sw):  # the sign changes -2 m, weighted by the time left after them
+            dm = (-2 * s1 * w1, -2 * s2 * w2, -2 * sw * w_sw)
+            return self.plant.switch_jump(theta1, y1.q1, y1.q1d, y1.q2d, modes, dm, p.plant)
 
-        dq1d, dq2d = jump(rest_v, rest_sw)  # velocity change over the rest of the step
-        dq1, dq2 = jump(rest_v**2 / 2, rest_sw**2 / 2)  # its integral: position change
-        x1 = x1 + jnp.concatenate([dq1, dq1d, dq2, dq2d])
-        mv = jnp.where(crossed, -mv, mv)
-        modes = (mv[:n], mv[n:], jnp.where(sw_crossed, -modes[2], modes[2]))
+        dq1d, dq2d = jump(rest1, rest2, rest_sw)  # velocity change over the rest of the step
+        dq1, dq2 = jump(rest1**2 / 2, rest2**2 / 2, rest_sw**2 / 2)  # its integral: position change
+        y1 = State(q1=y1.q1 + dq1, q1d=y1.q1d + dq1d, q2=y1.q2 + dq2, q2d=y1.q2d + dq2d, c=y1.c)
+        modes = (jnp.where(c1, -s1, s1), jnp.where(c2, -s2, s2), jnp.where(sw_crossed, -sw, sw))
         period = math.pi / self.plant.square_wave_freq
-        return x1, modes, jnp.where(sw_crossed, next_switch + period, next_switch)
+        return y1, modes, jnp.where(sw_crossed, next_switch + period, next_switch)

@@ -35,18 +35,22 @@ class DelayBuffer:
     rows: Float[Array, "L 6n B"]  # [q1, q1', q2, q2', q1'', q2''] of grid point k in slot k mod L
 
 
-def layout(x: Float[Array, "4n B"], dx: Float[Array, "4n B"]) -> Float[Array, "6n B"]:
-    """The stored row of a grid point: the state and the two accelerations (the rest of dx/dt
-    is part of the state already)."""
-    n = x.shape[0] // 4
-    return jnp.concatenate([x, dx[n : 2 * n], dx[3 * n :]])
+# The stored row of a grid point is [q1, q1', q2, q2', q1'', q2''] (the rest of dx/dt is part of
+# the state already): each component's value and slope rows, as (value, slope) row blocks.
+COMPONENTS = ((0, 1), (1, 4), (2, 3), (3, 5))  # q1, q1', q2, q2': (value block, slope block)
 
 
-def init(x0: Float[Array, "4n B"], dx0: Float[Array, "4n B"], length: int) -> DelayBuffer:
+def layout(x: tuple, q1dd, q2dd) -> Float[Array, "6n B"]:
+    """The stored row of a grid point from the state x = (q1, q1', q2, q2') and the accelerations."""
+    return jnp.concatenate([*x, q1dd, q2dd])
+
+
+def init(x0: tuple, q1dd, q2dd, length: int) -> DelayBuffer:
     """The constant history (accelerations 0) in every slot, grid point 0 in slot 0."""
-    history = layout(x0, jnp.zeros_like(dx0))
+    zero = jnp.zeros_like(q1dd)
+    history = layout(x0, zero, zero)
     rows = jnp.broadcast_to(history, (length,) + history.shape)
-    return DelayBuffer(rows=lax.dynamic_update_index_in_dim(rows, layout(x0, dx0), 0, 0))
+    return DelayBuffer(rows=lax.dynamic_update_index_in_dim(rows, layout(x0, q1dd, q2dd), 0, 0))
 
 
 def push_row(buf: DelayBuffer, k: Int[Array, ""], row) -> DelayBuffer:
@@ -100,22 +104,24 @@ def window(buf: DelayBuffer, r: Reads, k: Int[Array, ""]) -> list:
     return [jnp.take_along_axis(buf.rows, ((k + r.offset + i) % L).reshape(shape), axis=0)[0] for i in range(WIDTH)]
 
 
-def combine(win: list, r: Reads, k: Int[Array, ""], x0, width: int):
-    """(state at t + dt/2 - tau, at t + dt - tau) from a :func:`window`: the first ``width``
-    state components (2n: [q1, q1'], enough for H1; 4n: the whole state); ``x0`` is the
-    constant history before t = 0. Linear in (win, x0) for fixed weights."""
+def combine(win: list, r: Reads, k: Int[Array, ""], x0: tuple, width: int):
+    """(state at t + dt/2 - tau, at t + dt - tau) from a :func:`window`, as component tuples:
+    the first ``width`` components (2: (q1, q1'), enough for H1; 4: the whole state); ``x0`` is
+    the constant history before t = 0. Linear in (win, x0) for fixed weights."""
     n = win[0].shape[0] // 6
-    # d/dt of [q1, q1', q2, q2'] is [q1', q1'', q2', q2'']: rows n:2n, 4n:5n, 3n:4n, 5n:6n
-    value_rows = [w[:width] for w in win]
-    slope_rows = [jnp.concatenate([w[n : 2 * n], w[4 * n : 5 * n], w[3 * n : 4 * n], w[5 * n :]])[:width] for w in win]
+    block = lambda w, b: w[b * n : (b + 1) * n]
     out = []
     for a in range(2):
         wv, ws = r.weights[a, 0], r.weights[a, 1]
-        val = sum(wv[i] * value_rows[i] + ws[i] * slope_rows[i] for i in range(WIDTH))
-        out.append(jnp.where(k <= r.start[a], x0[:width], val))
+        history = k <= r.start[a]
+        comps = []
+        for c, (vb, sb) in enumerate(COMPONENTS[:width]):
+            val = sum(wv[i] * block(win[i], vb) + ws[i] * block(win[i], sb) for i in range(WIDTH))
+            comps.append(jnp.where(history, x0[c], val))
+        out.append(tuple(comps))
     return out[0], out[1]
 
 
-def read(buf: DelayBuffer, r: Reads, k: Int[Array, ""], x0, width: int):
+def read(buf: DelayBuffer, r: Reads, k: Int[Array, ""], x0: tuple, width: int):
     """:func:`combine` of :func:`window`: one delay's two reads at step k."""
     return combine(window(buf, r, k), r, k, x0, width)

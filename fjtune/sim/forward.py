@@ -38,9 +38,10 @@ def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref) -> jax.Array:
     theta = c.p.plant.theta0 + c.pert * carry.phase[0]
     k = carry.k - 1  # the end read of the last step is at time t
     forces = stepper.delayed_forces(c, stepper.windows(c, carry.buf, k), k)[1]
-    F = lambda y: stepper.derivative(c, y, theta, ref, forces, carry.modes, carry.z)[0]
-    S = carry.y.shape[0]
-    cols = [jax.jvp(F, (carry.y,), (jnp.zeros_like(carry.y).at[j].set(1.0),))[1] for j in range(S)]
+    y0 = carry.y
+    F = lambda rows: stepper.derivative(c, y0.from_rows(rows), theta, ref, forces, carry.modes, carry.z)[0].rows()
+    Y = y0.rows()
+    cols = [jax.jvp(F, (Y,), (jnp.zeros_like(Y).at[j].set(1.0),))[1] for j in range(Y.shape[0])]
     return jnp.stack(cols, axis=1)
 
 
@@ -54,8 +55,10 @@ def sample_chunks(n_steps: int, length: int, points: int) -> tuple[int, ...]:
 def _record(stepper: Stepper, carry: Carry, qr) -> dict:
     n = stepper.loop.n
     y = carry.y
-    return {"q1": y[:n], "q1d": y[n : 2 * n], "q2": y[2 * n : 3 * n], "q2d": y[3 * n : 4 * n],
-            "eta": y[4 * n :], "u": carry.u, "qr": jnp.broadcast_to(qr if qr.ndim == 2 else qr[:, None], y[:n].shape)}
+    B = y.q1.shape[-1]
+    eta = jnp.concatenate(jax.tree.leaves(y.c)) if jax.tree.leaves(y.c) else jnp.zeros((0, B), y.q1.dtype)
+    return {"q1": y.q1, "q1d": y.q1d, "q2": y.q2, "q2d": y.q2d, "eta": eta, "u": carry.u,
+            "qr": jnp.broadcast_to(qr, y.q1.shape)}
 
 
 @partial(jax.jit, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"))
@@ -79,7 +82,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     ref0 = _select_rows(reference_at_zero(loop, ref_rows), shared, ref_idx)
     carry = stepper.init(c, ref0)
     first = _record(stepper, carry, ref0.qr) if save_stride > 0 else None
-    B, S = p.x0.shape[-1], carry.y.shape[0]
+    B, S = p.x0.shape[-1], carry.y.rows().shape[0]
     save = save_stride > 0
     length = scan.chunk_length(n_steps, save_stride if save else 1)
     samples = jnp.asarray(sample_chunks(n_steps, length, jac_points), jnp.int32)

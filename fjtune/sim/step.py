@@ -31,7 +31,7 @@ from jaxtyping import Array, Float, Int
 from ..control.base import Nominal
 from ..model.reference import RefSample, reference_sample
 from . import delay, metrics
-from .closed_loop import ClosedLoop
+from .closed_loop import ClosedLoop, State, axpy
 from .problem import SimParams, SimSettings
 from .status import Status
 
@@ -55,8 +55,8 @@ class Constants:
 @dataclasses.dataclass(frozen=True)
 class Carry:
     k: Int[Array, ""]  # grid index of the current time t = k dt (shared)
-    y: Float[Array, "S B"]  # [x, c]: plant state [q1, q1', q2, q2'] and controller state
-    f: Float[Array, "S B"]  # dy/dt at (t, y) with the held modes
+    y: State  # the plant's q1, q1', q2, q2' and the controller's state, each (rows, B)
+    f: State  # dy/dt at (t, y) with the held modes
     u: Float[Array, "n B"]  # commanded torque there
     z: object  # controller's discrete state, leaves (..., B)
     modes: tuple  # (sgn q1', sgn q2', square wave), each (n, B) / (B,), held over the step
@@ -107,7 +107,7 @@ class Stepper:
             pert=p.plant.scales[0] * p.plant.pert_amp, rot=rot,
         )
 
-    def derivative(self, c: Constants, y, theta, ref: RefSample, forces, modes, z):
+    def derivative(self, c: Constants, y: State, theta, ref: RefSample, forces, modes, z):
         """(dy/dt, u) of every member (``ref`` fields (n, B) or (n, 1): shared)."""
         return self.loop.derivative(y, theta, ref, forces[0], forces[1], modes, z, c.nom, c.p)
 
@@ -119,17 +119,22 @@ class Stepper:
     def delayed_forces(self, c: Constants, wins, k):
         """((H1, H2) at t + dt/2, (H1, H2) at t + dt) from the step's :meth:`windows`: once per
         time point, shared by the RK4 stages there."""
-        n, x0 = self.loop.n, c.p.x0
-        x1h, x1e = delay.combine(wins[0], c.reads1, k, x0, 2 * n)
-        x2h, x2e = delay.combine(wins[1], c.reads2, k, x0, 4 * n)
+        x0 = self.history(c)
+        x1h, x1e = delay.combine(wins[0], c.reads1, k, x0, 2)
+        x2h, x2e = delay.combine(wins[1], c.reads2, k, x0, 4)
         forces = self.loop.plant.delayed_forces
         return forces(x1h, x2h, c.p.plant), forces(x1e, x2e, c.p.plant)
 
-    def stage_modes(self, modes, t, y):
+    def history(self, c: Constants) -> tuple:
+        """The constant history before t = 0: (q1, q1', q2, q2') of x0."""
+        n, x0 = self.loop.n, c.p.x0
+        return tuple(x0[i * n : (i + 1) * n] for i in range(4))
+
+    def stage_modes(self, modes, t, y: State):
         if not self.blind:
             return modes
-        s1, s2, sw = self.loop.blind_modes(t, y[: 4 * self.loop.n])
-        return s1, s2, jnp.broadcast_to(sw, y.shape[-1:])
+        s1, s2, sw = self.loop.blind_modes(t, y)
+        return s1, s2, jnp.broadcast_to(sw, y.q1.shape[-1:])
 
     # -- t = 0 -------------------------------------------------------------------------------
     def init(self, c: Constants, ref0: RefSample) -> Carry:
@@ -139,18 +144,18 @@ class Stepper:
         B = p.x0.shape[-1]
         dtype = p.x0.dtype
         y0, z0 = loop.initial_state(p, ref0)
-        x0 = p.x0
-        forces = loop.plant.delayed_forces(x0, x0, p.plant)  # constant history
+        x0 = self.history(c)
+        forces = loop.plant.delayed_forces(x0[:2], x0, p.plant)  # constant history
         theta0 = p.plant.theta0 + c.pert * jnp.sin(p.plant.pert_phase)
         s1, s2, sw = loop.initial_modes(y0, theta0, ref0, forces[0], forces[1], z0, c.nom, p, blind=self.blind)
         modes = (s1, s2, jnp.broadcast_to(sw, (B,)))
         f0, u0 = self.derivative(c, y0, theta0, ref0, forces, modes, z0)
-        acc = metrics.update(metrics.start(B, dtype), x0[:n] - ref0.qr, u0, jnp.sqrt(jnp.sum(x0 * x0, axis=0)),
+        acc = metrics.update(metrics.start(B, dtype), y0.q1 - ref0.qr, u0, jnp.sqrt(jnp.sum(p.x0 * p.x0, axis=0)),
                              jnp.asarray(s.settle_time <= 0), jnp.ones(B, bool), p.plant.torque_limit)
         return Carry(
             k=jnp.zeros((), jnp.int32), y=y0, f=f0, u=u0, z=z0, modes=modes,
             next_switch=jnp.broadcast_to(loop.first_switch(dtype), (B,)),
-            phase=phases(p, jnp.zeros((), dtype)), buf=delay.init(x0, f0[: 4 * n], s.buffer_len), acc=acc,
+            phase=phases(p, jnp.zeros((), dtype)), buf=delay.init(y0.x, f0.q1d, f0.q2d, s.buffer_len), acc=acc,
             flags=jnp.zeros(B, jnp.int32), k_stop=jnp.full(B, jnp.iinfo(jnp.int32).max, jnp.int32),
         )
 
@@ -167,7 +172,7 @@ class Stepper:
         loop, s = self.loop, self.settings
         n, h = loop.n, s.dt
         k, y, z = carry.k, carry.y, carry.z
-        t = k.astype(y.dtype) * h
+        t = k.astype(y.q1.dtype) * h
         ref_half, ref_end = refs
 
         # theta(t + h/2), theta(t + h): rotations of the phases (no trigonometry here)
@@ -182,38 +187,35 @@ class Stepper:
         modes = carry.modes
         F = lambda yy, tt, th, ref, frc: self.derivative(c, yy, th, ref, frc, self.stage_modes(modes, tt, yy), z)[0]
         k1 = carry.f
-        k2 = F(y + h / 2 * k1, t + h / 2, th_half, ref_half, f_half)
-        k3 = F(y + h / 2 * k2, t + h / 2, th_half, ref_half, f_half)
-        k4 = F(y + h * k3, t + h, th_end, ref_end, f_end)
-        y_new = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        k2 = F(axpy(h / 2, k1, y), t + h / 2, th_half, ref_half, f_half)
+        k3 = F(axpy(h / 2, k2, y), t + h / 2, th_half, ref_half, f_half)
+        k4 = F(axpy(h, k3, y), t + h, th_end, ref_end, f_end)
+        y_new = jax.tree.map(lambda a, b1, b2, b3, b4: a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4), y, k1, k2, k3, k4)
 
         next_switch = carry.next_switch
         if s.switching == "corrected":
-            x_new, modes, next_switch = loop.place_switches(t, h, y[: 4 * n], k1[: 4 * n], y_new[: 4 * n],
-                                                            k4[: 4 * n], modes, next_switch, th_end, c.p)
-            y_new = jnp.concatenate([x_new, y_new[4 * n :]])
+            y_new, modes, next_switch = loop.place_switches(t, h, y, k1, y_new, k4, modes, next_switch, th_end, c.p)
         k_new = k + 1
-        z_new = loop.controller.sample(k_new, h, y_new[:n], y_new[2 * n : 3 * n], z, c.p.sample_time)
+        z_new = loop.controller.sample(k_new, h, y_new.q1, y_new.q2, z, c.p.sample_time)
         modes = self.stage_modes(modes, t + h, y_new)
         f_new, u_new = self.derivative(c, y_new, th_end, ref_end, f_end, modes, z_new)
 
         # Verdicts as values: non-finite members stop accumulating; big ones keep integrating.
-        x_new = y_new[: 4 * n]
-        finite = jnp.all(jnp.isfinite(y_new), axis=0) & jnp.all(jnp.isfinite(u_new), axis=0)
-        x_norm = jnp.sqrt(jnp.sum(x_new * x_new, axis=0))
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a), axis=0) for a in (*jax.tree.leaves(y_new), u_new)]), axis=0)
+        x_norm = jnp.sqrt(sum(jnp.sum(a * a, axis=0) for a in y_new.x))
         alive = (carry.flags & NONFINITE_BIT) == 0
         take = alive & finite
         in_window = (t + h) >= s.settle_time - 1e-9 * h
         big = take & (x_norm > s.divergence_threshold)
         flags = (carry.flags | jnp.where(alive & ~finite, NONFINITE_BIT, 0) | jnp.where(big, OVER_BIT, 0)
                  | jnp.where(big & in_window, OVER_IN_WINDOW_BIT, 0))
-        acc = metrics.update(carry.acc, x_new[:n] - ref_end.qr, u_new, x_norm, in_window, take, c.p.plant.torque_limit)
+        acc = metrics.update(carry.acc, y_new.q1 - ref_end.qr, u_new, x_norm, in_window, take, c.p.plant.torque_limit)
         new = Carry(
             k=k_new, y=y_new, f=f_new, u=u_new, z=z_new, modes=modes, next_switch=next_switch,
             phase=jnp.stack([s_end, c_end]), buf=None, acc=acc,
             flags=flags, k_stop=jnp.where(alive & ~finite, k_new, carry.k_stop),
         )
-        return new, delay.layout(x_new, f_new[: 4 * n])
+        return new, delay.layout(y_new.x, f_new.q1d, f_new.q2d)
 
 
 def status_of(flags: Int[Array, " B"]) -> Int[Array, " B"]:

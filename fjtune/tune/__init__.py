@@ -10,6 +10,7 @@ of :mod:`.loop`. ``python -m fjtune tune`` (``fjtune.verbs.tune``) adds the held
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 from jaxtyping import Float
@@ -88,6 +89,11 @@ def tune(
     if config.normalize:
         s0 = cache[0][0]
         obj = objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok)
+    g0, _ = constraints(goals, cache[0][0], cache[0][1]["failures"] / B)
+    for k, v in g0.items():  # warn and continue: the tuner moves toward the goal
+        if v > 0:
+            print(f"fjtune: warning: tune.{k}: the start misses it on the training draws by {v:+.3g} "
+                  f"(relative, with tune.goal_margin); tuning toward it", file=sys.stderr)
     al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
     history: list[dict] = []
 
