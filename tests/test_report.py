@@ -66,7 +66,7 @@ def test_bound_and_theory_artists():
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert "theory mu (tight deltas)" in labels
     assert "nothing certified in range (printed deltas)" in labels
-    assert "samples diverge (failed/total)" in labels
+    assert "verified failures (failed/total)" in labels
     # median, max, divergence marks, mu (tight), the empty legend entry
     assert len(ax.get_lines()) == 5
     assert len(ax.patches) == 1  # one certified span (x[2]..x[3])
@@ -132,7 +132,7 @@ def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
     """The certified-gains study: the design min_gains_joint finds is certified (checked again
     here by certify with the design's own constants, an independent call), the scaled designs are
     simulated with auto steps and verification, and the figure draws mu above the measured max."""
-    overrides = ("sim.t_end=0.2", FAST_THEORY, "check.search_steps=200", "check.search_starts=2",
+    overrides = ("sim.t_end=0.2", FAST_THEORY, "check.search_steps=300", "check.search_starts=2",
                  "check.search_time_grid=64")
     sizes = report.Sizes(certified=(1.0, 2.0), certified_seeds=2, chunk=8)
     studies = report.certified_studies("single_link", sizes, overrides, tmp_path / "store")

@@ -32,7 +32,7 @@ from ..sim.status import Status
 from ..study.sweep import compute, prepare
 from ..study.tables import bands, csv_text, point_rows
 from ..study.theory_columns import THEORY_COLUMNS, theory_columns
-from ..theory import CONSTANT_NAMES, bounds_from_config
+from ..theory import CONSTANT_NAMES, bounds_from_config, certify
 from ..theory.certificate import constants_of, mode_point
 from . import sweep_figures, theory_figures
 from .panels import paper_panels
@@ -126,7 +126,14 @@ def certified_design(example: str, mode: str, overrides: tuple[str, ...]) -> tup
     """(gains, free constants) of the smallest design Theorem 3.1 certifies in delta mode
     ``mode``: ``check.mode=min_gains_joint`` (gains and constants searched together)."""
     cfg = load(example, "check.mode=min_gains_joint", f"check.delta_mode={mode}", *overrides).config
-    k, c, _ = mode_point(cfg, bounds_from_config(cfg), jnp.asarray(gains_of(cfg)), constants_of(cfg))
+    bounds = bounds_from_config(cfg)
+    k, c, _ = mode_point(cfg, bounds, jnp.asarray(gains_of(cfg)), constants_of(cfg))
+    # The search runs on a coarser time grid than the check: walk out along the ray (2 % a step)
+    # until the full check certifies the design too.
+    for _ in range(40):
+        if bool(certify(bounds, k[None], c, delta_mode=mode, verbatim=cfg.check.verbatim)["certified"][0]):
+            break
+        k = k * 1.02
     return np.asarray(k), np.asarray(c)
 
 
@@ -137,8 +144,8 @@ def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], st
     out = {}
     for mode in DELTA_MODES:
         k, c = certified_design(example, mode, overrides)
-        gains = [f"gains.{g}={v!r}" for g, v in zip(GAIN_NAMES, k)]
-        consts = [f"check.constants.{n}={v!r}" for n, v in zip(CONSTANT_NAMES, c)]
+        gains = [f"gains.{g}={float(v)!r}" for g, v in zip(GAIN_NAMES, k)]
+        consts = [f"check.constants.{n}={float(v)!r}" for n, v in zip(CONSTANT_NAMES, c)]
         cfg, grid, results = sweep(example, f"report_certified_{mode}", {"gains.scale": np.asarray(sizes.certified)},
                                    sizes.certified_seeds, sizes, (*gains, *consts, f"check.delta_mode={mode}", *overrides),
                                    store)

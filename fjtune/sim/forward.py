@@ -31,18 +31,20 @@ def _select_rows(tree, shared: bool, idx):
     return jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
-def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref) -> jax.Array:
+def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> jax.Array:
     """d(dy/dt)/dy of every member at the carry's time, the delayed states and the switching
-    signals held: (S, S, B). Column j is one jvp along e_j for the whole batch (members are
-    independent columns). ``ref``: the reference sample at that time."""
-    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
+    signals held: (S, S, B). Column j is the jvp along e_j for the whole batch (members are
+    independent columns), the S columns one vmap (one trace). ``ref``: the reference sample at
+    that time; ``theta``: theta there (default: from the carry's phases)."""
+    if theta is None:
+        theta = c.p.plant.theta0 + c.pert * carry.phase[0]
     k = carry.k - 1  # the end read of the last step is at time t
     forces = stepper.delayed_forces(c, stepper.windows(c, carry.buf, k), k)[1]
     y0 = carry.y
     F = lambda rows: stepper.derivative(c, y0.from_rows(rows), theta, ref, forces, carry.modes, carry.z)[0].rows()
     Y = y0.rows()
-    cols = [jax.jvp(F, (Y,), (jnp.zeros_like(Y).at[j].set(1.0),))[1] for j in range(Y.shape[0])]
-    return jnp.stack(cols, axis=1)
+    basis = jnp.broadcast_to(jnp.eye(Y.shape[0], dtype=Y.dtype)[:, :, None], (Y.shape[0],) + Y.shape)
+    return jax.vmap(lambda e: jax.jvp(F, (Y,), (e,))[1], out_axes=1)(basis)
 
 
 def sample_chunks(n_steps: int, length: int, points: int) -> tuple[int, ...]:
@@ -146,8 +148,8 @@ def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, re
     shared = ref_idx is None
     ref0 = _select_rows(reference_at_zero(stepper.loop, ref_rows), shared, ref_idx)
     carry = stepper.init(c, ref0)
-    out = [jacobian(stepper, c, carry, ref0)]
-    for t in np.linspace(0.0, s.t_end, points + 1)[1:]:
-        at_t = dataclasses.replace(carry, phase=phases(p, jnp.asarray(t, p.x0.dtype)))
-        out.append(jacobian(stepper, c, at_t, ref0))
-    return jnp.moveaxis(jnp.stack(out), -1, 1)
+    times = jnp.asarray(np.linspace(0.0, s.t_end, points + 1)[1:], p.x0.dtype)
+    thetas = jnp.concatenate([carry.phase[0][None], jax.vmap(lambda t: phases(p, t)[0])(times)])
+    thetas = p.plant.theta0 + c.pert * thetas  # (points + 1, P, B): at t = 0 and along the run
+    out = jax.lax.map(lambda th: jacobian(stepper, c, carry, ref0, th), thetas)
+    return jnp.moveaxis(out, -1, 1)

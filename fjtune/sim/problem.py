@@ -129,12 +129,13 @@ def batch_size(params: SimParams) -> int:
 
 def padded_chunks(params: SimParams, size: int) -> list[tuple[int, SimParams]]:
     """The batch cut into chunks of ``size`` members: (members that are real, chunk). The last
-    chunk is padded with copies of its last member, so one compiled program serves them all."""
+    chunk is padded with copies of its last member, so one compiled program serves them all
+    (host numpy: this is bookkeeping, not a computation to compile)."""
     out = []
     for i in range(0, batch_size(params), size):
         chunk = jax.tree.map(lambda a: a[i : i + size], params)
         m = batch_size(chunk)
         if m < size:
-            chunk = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], size - m, 0)]), chunk)
+            chunk = jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[-1:], size - m, 0)]), chunk)
         out.append((m, chunk))
     return out

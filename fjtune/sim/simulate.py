@@ -73,7 +73,7 @@ def _reference_rows(chunk: SimParams):
     ref = chunk.ref
     first, idx = _distinct([chunk.plant.theta0, ref.omega[:, None], ref.amplitude, ref.phase, ref.offset])
     rows = jax.tree.map(lambda a: a[first], chunk)
-    return rows, (None if len(first) == 1 else jnp.asarray(idx))
+    return rows, (None if len(first) == 1 else idx)
 
 
 def _delay_keys(params: SimParams, dt: float) -> np.ndarray:
@@ -214,7 +214,9 @@ def simulate(
                             dtype=dtype, progress=progress)
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
-    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
+    # host numpy from here on: ordering, chunking and padding the batch are numpy work, not
+    # eager JAX ops (each of which would be a small compile)
+    params = jax.tree.map(lambda a: np.asarray(a, dtype), params)
     engine = Engine(robot, controller, settings, chunk_size, memory_budget_mb, progress)
     B = batch_size(params)
     stable0 = engine.start_stiffness(params, step.jac_points)

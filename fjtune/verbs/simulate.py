@@ -51,6 +51,10 @@ def main(cfg: Config, outdir: Path) -> dict:
     m = {k: float(res.metrics[k][0]) for k in METRIC_NAMES}
     m["status"] = Status(int(res.metrics["status"][0])).label
     m["t_final"] = float(res.metrics["t_final"][0])
+    # the numerics behind the verdict: the step, its margin inside RK4's region (< 1: outside)
+    for k in ("saturated_fraction", "peak_state", "dt", "step_margin", "stable_step", "bound_change"):
+        m[k] = float(res.metrics[k][0])
+    m["verified"] = bool(res.metrics["verified"][0])
     m |= provenance(cfg)
     tr = {k: np.asarray(v[0]) for k, v in res.trajectories.items()}
     n = problem.robot.n
@@ -65,5 +69,8 @@ def main(cfg: Config, outdir: Path) -> dict:
                 outdir / "trajectory.png", dpi=110)
     print(f"{cfg.name}{drawn}: status={m['status']} rms_error={m['rms_error']:.6g} "
           f"ultimate_bound={m['ultimate_bound']:.6g} peak_torque={m['peak_torque']:.6g} "
-          f"rms_torque={m['rms_torque']:.6g} -> {outdir}")
+          f"rms_torque={m['rms_torque']:.6g} dt={m['dt']:.3g} step_margin={m['step_margin']:.3g} -> {outdir}")
+    if m["step_margin"] < 1:
+        print(f"fjtune: warning: step margin {m['step_margin']:.3g} < 1: sim.dt={m['dt']:g} leaves RK4's stability "
+              "region, so this verdict may be the integrator's (use sim.dt=auto, or sim.verify=true)", flush=True)
     return m

@@ -71,7 +71,9 @@ def main(cfg: Config, outdir: Path) -> dict:
         write_json(outdir / "sweep.json", record)
     s = record["summary"]
     print(f"{cfg.name}: {grid.n_samples} samples ({grid.n_points} points x {grid.per_point}), "
-          f"{len(computed)} chunks computed, {len(reused)} reused; failures {s['failures']}; "
+          f"{len(computed)} chunks computed, {len(reused)} reused; failures {s['failures']} (verified), "
+          f"unresolved {s.get('unresolved', 0)}, re-run {s.get('verified', 0)}, largest bound change under refinement "
+          f"{s.get('bound_change_max', float('nan')):.2g}; "
           f"ultimate bound median {s['ultimate_bound_median']:.4g} max {s['ultimate_bound_max']:.4g}; "
           f"{timings['total_s']:.1f} s (engine {timings.get('engine_s', 0.0):.1f} s, of which compile "
           f"{timings.get('engine_compile_s', 0.0):.1f} s) -> {outdir}")
