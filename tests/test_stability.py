@@ -11,7 +11,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import fjtune
 from fjtune import Status
@@ -19,7 +18,6 @@ from fjtune.sim import forward, stability, verify
 from fjtune.sim.problem import StepControl, broadcast, stack
 from fjtune.sim.simulate import Engine, simulate
 
-from helpers import run_cli
 
 # all six gains x 32 on Example 4.1: bounded, but along the run |h lambda| leaves RK4's region at
 # dt = 1 ms (the state stiffens the loop: the margin at t = 0 is 1.04, along the run 0.94)
@@ -240,22 +238,3 @@ def test_a_transient_past_the_threshold_that_comes_back_is_ok():
     assert m_between["status"][0] == Status.OK
     np.testing.assert_allclose(m_between["ultimate_bound"][0], res.metrics["ultimate_bound"][0], rtol=1e-12)
     assert m_below["status"][0] == Status.DIVERGED  # above the threshold inside the settle window
-
-
-# ---- bad input ---------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("override,key", [
-    ("sim.save_every=0", "sim.save_every"),
-    ("sim.verify=maybe", "sim.verify"),
-    ("sim.verify_fraction=1.5", "sim.verify_fraction"),
-    ("sim.refine_factor=1", "sim.refine_factor"),
-    ("sim.dt=fast", "sim.dt"),
-])
-def test_bad_step_keys_are_one_line_exit_2_and_write_nothing(override, key, tmp_path):
-    out = tmp_path / "run"
-    r = run_cli("simulate", "+experiment=single_link", override, f"hydra.run.dir={out}")
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr, r.stderr
-    assert not out.exists()

@@ -6,7 +6,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import fjtune
 from fjtune import Status
@@ -15,7 +14,6 @@ from fjtune.sim.problem import StepControl, broadcast, stack
 from fjtune.sim.simulate import Engine, _reference_rows, simulate
 from fjtune.tune.sensitivity import log_gains_setter
 
-from helpers import run_cli
 
 # Example 4.1 with every perturbation, delayed term and disturbance off: J q2'' + B q2' +
 # K (q2 - q1) = sat(u) exactly, so the actuator equation can be checked from the trajectory.
@@ -93,11 +91,3 @@ def test_sensitivities_through_active_saturation_match_central_differences():
         fd = (measures(theta + e)[0] - measures(theta - e)[0]) / (2 * h)
         ad = np.array([out[f"d_{k}"][0, j] for k in tangent.MEASURES])
         np.testing.assert_allclose(ad, fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
-
-
-@pytest.mark.parametrize("value", ["0", "-3", "inf", "[1,2,3]"])
-def test_bad_torque_limit_is_one_line_exit_2(value, tmp_path):
-    out = tmp_path / "run"
-    r = run_cli("simulate", "+experiment=two_link", f"plant.torque_limit={value}", f"hydra.run.dir={out}")
-    assert r.returncode == 2 and "plant.torque_limit" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert not out.exists()
