@@ -15,10 +15,12 @@ and peak memory are its own:
             (``run_batch``), at --naive-batch members over --naive-t-end s (reverse mode keeps
             every step's residuals, so it does not fit the full size)
   tune      --steps tuning steps (no early stop) on --train members over --t-end s (target:
-            100 steps in <= 5 min), then random search over the same log-gain box at equal
-            simulation budget (candidates = evaluations x the gradient/forward time ratio measured
-            on the training batch), and the paper's, the tuned and the random-search gains on
-            --heldout held-out members
+            100 steps in <= 5 min), then random search and Optuna's TPE (the command line's
+            hydra/sweeper=fjtune_optuna multirun of tune.mode=evaluate) over the same log-gain
+            box at equal budget in forward runs (evaluations x (1 + free gains); the
+            gradient/forward time ratio measured on the training batch is printed beside it),
+            and the paper's, the tuned, the random-search and the Optuna gains on --heldout
+            held-out members
   tradeoff  tuning runs (--tradeoff-steps each) for every torque weight in --weights: held-out
             RMS-error and RMS-torque ratios against the paper's gains
 
@@ -75,14 +77,14 @@ def _problem(batch: int, t_end: float, extra=()):
 
     import fjtune
     from fjtune.control import CONTROLLERS
-    from fjtune.sim.integrate import ClosedLoop
+    from fjtune.sim.closed_loop import ClosedLoop
     from fjtune.sim.montecarlo import draw
 
     problem = fjtune.load("two_link", f"sim.t_end={t_end}", *extra)
     cfg, robot, kind, base, settings = (problem.config, problem.robot, problem.controller, problem.params,
                                         problem.settings)
     params = draw(base, cfg.montecarlo, cfg.seed, np.arange(batch))
-    return cfg, robot, kind, base, settings, ClosedLoop(robot.plant, CONTROLLERS[kind], settings), params
+    return cfg, robot, kind, base, settings, ClosedLoop(robot.plant, CONTROLLERS[kind]), params
 
 
 def _timed(compile_fn, run_fn) -> dict:
@@ -143,18 +145,16 @@ def _gradient(a) -> list[str]:
 
 
 def tuning(a) -> dict:
-    """Tuning, random search at equal budget, and the held-out evaluation of both."""
+    """Tuning, random search and Optuna's TPE at equal budget, and the held-out evaluation of all."""
     import dataclasses
 
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from fjtune.sim.montecarlo import draw
     from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import simulate
-    from fjtune.sim.status import Status
-    from fjtune.tune import objective, tune
+    from fjtune.tune import tune
+    from fjtune.tune.baseline import random_search
     from fjtune.tune.evaluation import heldout_runs
 
     cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
@@ -168,7 +168,7 @@ def tuning(a) -> dict:
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     evals = len(res.descent.costs)
 
-    # The gradient/forward time ratio on this very batch sets the random search's budget.
+    # The gradient/forward time ratio on this very batch, for the record.
     fwd = lambda p: simulate(robot, p, controller=kind, settings=settings).metrics
     start = with_gains(train, res.start)
     fwd(start)
@@ -176,31 +176,56 @@ def tuning(a) -> dict:
     fwd(start)
     forward_s = time.perf_counter() - t0
     ratio = (wall / evals) / forward_s
-    n_cand = math.ceil(evals * ratio)
-    sp = res.space
-    lo, hi = sp.log_box
-    rng = np.random.default_rng(a.seed)
-    thetas = np.concatenate([sp.theta0[None], rng.uniform(lo, hi, (n_cand - 1, len(lo)))])
-    cands = np.stack([np.asarray(sp.gains(th)) for th in thetas])
-    B = int(train.gains.shape[0])
-    batch = jax.tree.map(lambda x: jnp.concatenate([x] * n_cand), train)
-    batch = batch.replace(gains=jnp.asarray(np.repeat(cands, B, axis=0)))
+    # Both gradient-free baselines get the tuner's budget in forward runs: each of its evaluations
+    # carries 1 + m tangent directions (the rule of tune.front's random search and of
+    # hydra/sweeper=fjtune_optuna's n_trials); more than the wall-time ratio grants them.
+    budget = evals * (1 + len(res.space.free))
     t0 = time.perf_counter()
-    m = fwd(batch)
+    cloud = random_search(robot, kind, settings, train, res.space, res.objective, budget, seed=a.seed)
     random_s = time.perf_counter() - t0
-    per_candidate = lambda a: jnp.asarray(a).reshape(n_cand, B)
-    costs = jax.vmap(lambda e, u, ok: objective.cost(res.objective, e, u, ok))(
-        per_candidate(m["rms_error"]), per_candidate(m["rms_torque"]), per_candidate(Status.is_ok(m["status"])))
-    best = int(np.argmin(costs))
-    gains = {"paper": res.start, "tuned": res.gains, "random": cands[best]}
+    best = int(np.argmin(cloud.cost))
+    optuna = optuna_search(a, budget)
+    gains = {"paper": res.start, "tuned": res.gains, "random": cloud.gains[best], "optuna": optuna["gains"]}
     heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
+    tuned_cost = res.descent.cost
+    reached = lambda costs: next((i + 1 for i, c in enumerate(costs) if c <= tuned_cost), None)
     return {"train": a.train, "heldout": a.heldout, "t_end": a.t_end, "steps": a.steps, "evaluations": evals,
             "warmup_s": warm, "wall_s": wall, "cpu_s": cpu, "per_step_s": wall / evals, "forward_s": forward_s,
-            "grad_forward_ratio": ratio, "random_candidates": n_cand, "random_s": random_s,
-            "train_cost": {"start": float(res.descent.costs[0]), "tuned": res.descent.cost,
-                           "random": float(costs[best])},
+            "grad_forward_ratio": ratio, "time_matched_candidates": math.ceil(evals * ratio),
+            "random_candidates": budget, "random_s": random_s, "optuna_trials": budget, "optuna_s": optuna["wall_s"],
+            "train_cost": {"start": float(res.descent.costs[0]), "tuned": tuned_cost,
+                           "random": float(cloud.cost[best]), "optuna": optuna["value"]},
+            "reached_tuned_cost_at": {"random": reached(cloud.cost), "optuna": reached(optuna["values"])},
+            "optuna_values": optuna["values"],
             "skipped": res.descent.skipped, "gains": {k: list(map(float, v)) for k, v in gains.items()},
             "results": heldout}
+
+
+def optuna_search(a, trials: int) -> dict:
+    """Optuna's TPE as a Hydra user runs it: ``python -m fjtune tune -m hydra/sweeper=fjtune_optuna
+    tune.mode=evaluate`` on the tuning part's problem (the same training draws, horizon and
+    normalised objective), ``trials`` trials, the sampler seeded with --seed; the best trial's
+    gains and value, every trial's value in order, the command's wall time."""
+    import numpy as np
+
+    from fjtune.sim.problem import GAIN_NAMES
+
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = Path(tmp) / "study"
+        cmd = [sys.executable, "-m", "fjtune", "tune", "-m", "+experiment=two_link", f"sim.t_end={a.t_end}",
+               f"tune.train_seeds={a.train}", "sim.progress=false", "hydra/sweeper=fjtune_optuna", "tune.mode=evaluate",
+               f"hydra.sweeper.n_trials={trials}", f"hydra.sweeper.sampler.seed={a.seed}", f"hydra.sweep.dir={sweep}"]
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        wall = time.perf_counter() - t0
+        if p.returncode:
+            raise SystemExit(f"optuna study failed ({p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
+        jobs = sorted((d for d in sweep.iterdir() if d.name.isdigit()), key=lambda d: int(d.name))
+        records = [json.loads((d / "evaluate.json").read_text()) for d in jobs]
+    values = [r["value"] for r in records]
+    best = records[int(np.argmin(values))]
+    return {"gains": np.array([best["gains"][g] for g in GAIN_NAMES]), "value": best["value"], "values": values,
+            "wall_s": wall}
 
 
 def tradeoff(a) -> dict:
@@ -322,15 +347,20 @@ def main() -> None:
               f"({r['per_step_s']:.2f} s/step; "
               f"{r['per_step_s'] * 100:.0f} s per 100 steps = {r['per_step_s'] * 100 / 300:.2f}x the target), "
               f"+{r['warmup_s']:.0f} s compile and first evaluation; {r['skipped']} skipped")
-        print(f"  a training forward run: {r['forward_s']:.2f} s; gradient/forward = {r['grad_forward_ratio']:.2f}; "
-              f"random search: {r['random_candidates']} candidates in {r['random_s']:.0f} s")
-        tc = r["train_cost"]
-        print(f"  training cost: start {tc['start']:.4g}, tuned {tc['tuned']:.4g}, random search {tc['random']:.4g}")
-        print(f"  held out ({a.heldout} members, mean)   {'paper':>10}{'tuned':>10}{'random':>10}")
+        print(f"  a training forward run: {r['forward_s']:.2f} s; gradient/forward = {r['grad_forward_ratio']:.2f} "
+              f"(a time-matched budget: {r['time_matched_candidates']} forward runs)")
+        print(f"  budget {r['random_candidates']} forward runs = {r['evaluations']} evaluations x (1 + free gains): "
+              f"random search in {r['random_s']:.0f} s, Optuna TPE (hydra/sweeper=fjtune_optuna, "
+              f"through the command line) in {r['optuna_s']:.0f} s")
+        tc, at = r["train_cost"], r["reached_tuned_cost_at"]
+        print(f"  training cost: start {tc['start']:.4g}, tuned {tc['tuned']:.4g}, random search {tc['random']:.4g}, "
+              f"Optuna {tc['optuna']:.4g}; first candidate at or below the tuned cost: random "
+              f"{at['random'] or 'none'}, Optuna {at['optuna'] or 'none'}")
+        print(f"  held out ({a.heldout} members, mean)   {'paper':>10}{'tuned':>10}{'random':>10}{'optuna':>10}")
         h = r["results"]
         for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate"):
-            print(f"  {k:<34}{h['paper'][k]:>10.4g}{h['tuned'][k]:>10.4g}{h['random'][k]:>10.4g}")
-        for k in ("tuned", "random"):
+            print(f"  {k:<34}{h['paper'][k]:>10.4g}{h['tuned'][k]:>10.4g}{h['random'][k]:>10.4g}{h['optuna'][k]:>10.4g}")
+        for k in ("tuned", "random", "optuna"):
             print(f"  {k}: rms_error paper/{k} = {h['paper']['rms_error'] / h[k]['rms_error']:.2f}x, "
                   f"rms_torque {k}/paper = {h[k]['rms_torque'] / h['paper']['rms_torque']:.2f}x "
                   f"(target >= 3x at <= 1.5x)")

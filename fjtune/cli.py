@@ -1,8 +1,9 @@
 """Command-line edge: ``python -m fjtune VERB +experiment=NAME [overrides] [-m]``.
 
 Every job's config is composed and validated before Hydra creates a directory, so bad input
-costs one line on stderr, exit code 2, and nothing written. Verb VERB is the module
-``fjtune.verbs.VERB``: its ``validate(cfg)`` runs with the composition, its ``main(cfg, outdir)``
+costs one line on stderr, exit code 2, and nothing written (a search sweeper's jobs, which
+follow from earlier results, by their base config and the ends of the search space). Verb VERB
+is the module ``fjtune.verbs.VERB``: its ``validate(cfg)`` runs with the composition, its ``main(cfg, outdir)``
 inside Hydra's run; errors inside jitted code come back as values (statuses) and only bad input
 raises, as :class:`FjtuneError`. JAX is set up (:func:`fjtune.runtime.configure`) first.
 """
@@ -64,12 +65,49 @@ def _needs_experiment(verb: str) -> bool:
     return getattr(verb_module(verb), "NEEDS_EXPERIMENT", True)
 
 
+def _register(verb: str) -> None:
+    """What composing needs first: the config layer's schema and resolvers, and the verb's own
+    resolvers (``register()`` in its module, if any: e.g. the tune verb's search space)."""
+    from .config import register
+
+    register()
+    getattr(verb_module(verb), "register", lambda: None)()
+
+
+def _search_check(verb: str):
+    """A search job's check: the verb's validation, and that its job returns a number to
+    minimise (the verb module's ``validate_search(cfg)``; a verb without one returns none)."""
+    from .errors import FjtuneError
+
+    mod = verb_module(verb)
+
+    def check(cfg, sweeper: str) -> None:
+        if not hasattr(mod, "validate_search"):
+            raise FjtuneError("hydra.sweeper", sweeper.rpartition(".")[2], f"minimises the number each job returns, "
+                                                                          f"and the {verb} verb returns none "
+                                                                          "(`tune tune.mode=evaluate` does)")
+        mod.validate_search(cfg)
+        mod.validate(cfg)
+
+    return check
+
+
 def checked_jobs(verb: str, overrides: list[str], multirun: bool = False):
     """Every job's (config, output directory), composed, validated by the config layer and by
-    the verb, the directories writable; FjtuneError on the first bad one."""
+    the verb, the directories writable; FjtuneError on the first bad one. A multirun whose
+    sweeper searches (Optuna) has no list of jobs: its base config and the ends of its search
+    space are checked instead (:func:`fjtune.config.search.search`), and its one entry is the
+    base config with the sweep directory."""
     from .config import jobs
+    from .config.search import search
     from .io import check_writable
 
+    _register(verb)
+    if multirun:
+        found = search(overrides, verb=verb, experiment_required=_needs_experiment(verb), check=_search_check(verb))
+        if found is not None:
+            check_writable(found.base.outdir, "hydra.sweep.dir")
+            return [(found.base.config, found.base.outdir)]
     found = jobs(overrides, verb=verb, multirun=multirun, experiment_required=_needs_experiment(verb))
     for job in found:
         verb_module(verb).validate(job.config)
@@ -104,23 +142,27 @@ def _hydra_main(verb: str, rest: list[str]) -> None:
     import hydra
     from hydra.core.hydra_config import HydraConfig
 
-    from .config import CONF_DIR, register, validate
+    from .config import CONF_DIR, validate
     from .errors import FjtuneError
     from .runtime import configure
 
-    register()
+    _register(verb)
     run = verb_module(verb).main
 
     @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=None)
-    def task(cfg) -> None:
+    def task(cfg) -> float | None:
         logging.getLogger("jax").setLevel(logging.WARNING)  # no backend-probing chatter
         out = Path(HydraConfig.get().runtime.output_dir)
         try:
             configure()  # again: a launcher's worker process starts without it
-            run(validate(cfg), out)
+            value = run(validate(cfg), out)
         except FjtuneError as e:
             shutil.rmtree(out, ignore_errors=True)  # nothing half-written
             _fail(str(e))
+        # A number is the job's value for a search sweeper (Optuna minimises it); the verbs'
+        # records stay in their files, not in Hydra's job returns (a launcher would ship them).
+        return value if isinstance(value, float) else None
 
+    logging.getLogger("alembic").setLevel(logging.WARNING)  # Optuna's import of it logs its plugins at INFO
     sys.argv = [f"fjtune-{verb}", *rest, f"hydra.job.name={verb}"]
     task()

@@ -11,6 +11,7 @@ as every composition needs them). Hydra's and OmegaConf's errors come out as one
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
 from collections.abc import Sequence
@@ -75,6 +76,8 @@ def explain(exc: BaseException, overrides: Sequence[str]) -> FjtuneError:
         chain.append(e)
         e = e.__cause__ or e.__context__
     for e in chain:
+        if isinstance(e, FjtuneError):  # raised by a resolver of fjtune's while composing
+            return e
         if isinstance(e, MissingConfigException) and e.options is not None:
             group, _, name = (e.missing_cfg_file or "").rpartition("/")
             return FjtuneError(group or "config", name, f"unknown; one of {', '.join(sorted(e.options))}")
@@ -96,34 +99,22 @@ class Job:
     outdir: Path | None  # hydra.run.dir (hydra.sweep.dir's job directory in a multirun); not made or checked
 
 
-def jobs(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,
-         experiment_required: bool = True, outdirs: bool = True) -> list[Job]:
-    """Compose and validate every job's config (FjtuneError on the first bad one); with
-    ``outdirs``, resolve each job's output directory as Hydra would name it for ``verb``."""
-    from hydra import compose as hydra_compose
+@contextlib.contextmanager
+def _composing(verb: str, overrides: Sequence[str]):
+    """Hydra's compose API initialised on ``conf/`` for ``verb``: yields Hydra's HydraConfig
+    singleton; Hydra / OmegaConf errors come out as one-line FjtuneError, and Hydra's global
+    state is as it was afterwards."""
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
 
     register()
-    overrides = named(overrides, verb, experiment_required)
     hydra_config = HydraConfig.instance()
     before = hydra_config.cfg
     GlobalHydra.instance().clear()
-    out = []
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
-            for ov in job_overrides(overrides, multirun):
-                cfg = hydra_compose("config", overrides=ov, return_hydra_config=outdirs)
-                if OmegaConf.is_missing(cfg, "name"):
-                    raise FjtuneError("+experiment", None, f"required: one of {', '.join(names())}")
-                outdir = None
-                if outdirs:
-                    hydra_config.set_config(cfg)  # lets ${hydra:...} resolve
-                    outdir = Path(str(cfg.hydra.sweep.dir if multirun else cfg.hydra.run.dir))
-                    with open_dict(cfg):
-                        del cfg["hydra"]
-                out.append(Job(validate(cfg), outdir))
+            yield hydra_config
     except FjtuneError:
         raise
     except Exception as exc:  # Hydra / OmegaConf composition errors: one line
@@ -131,7 +122,42 @@ def jobs(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = F
     finally:
         GlobalHydra.instance().clear()
         hydra_config.cfg = before
+
+
+def jobs(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,
+         experiment_required: bool = True, outdirs: bool = True) -> list[Job]:
+    """Compose and validate every job's config (FjtuneError on the first bad one); with
+    ``outdirs``, resolve each job's output directory as Hydra would name it for ``verb``."""
+    from hydra import compose as hydra_compose
+
+    overrides = named(overrides, verb, experiment_required)
+    out = []
+    with _composing(verb, overrides) as hydra_config:
+        for ov in job_overrides(overrides, multirun):
+            cfg = hydra_compose("config", overrides=ov, return_hydra_config=outdirs)
+            if OmegaConf.is_missing(cfg, "name"):
+                raise FjtuneError("+experiment", None, f"required: one of {', '.join(names())}")
+            outdir = None
+            if outdirs:
+                hydra_config.set_config(cfg)  # lets ${hydra:...} resolve
+                outdir = Path(str(cfg.hydra.sweep.dir if multirun else cfg.hydra.run.dir))
+                with open_dict(cfg):
+                    del cfg["hydra"]
+            out.append(Job(validate(cfg), outdir))
     return out
+
+
+def sweeper(overrides: Sequence[str], *, verb: str = "simulate", experiment_required: bool = True,
+            resolve: bool = True) -> dict:
+    """``hydra.sweeper`` of the config the overrides compose (none of them a sweep) as plain
+    values, its interpolations resolved or not; FjtuneError, one line, where it does not
+    compose or resolve."""
+    from hydra import compose as hydra_compose
+
+    overrides = named(overrides, verb, experiment_required)
+    with _composing(verb, overrides):
+        cfg = hydra_compose("config", overrides=list(overrides), return_hydra_config=True)
+        return OmegaConf.to_container(cfg.hydra.sweeper, resolve=resolve)
 
 
 def compose(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,

@@ -205,6 +205,19 @@ class CheckConfig:
 
 
 @dataclasses.dataclass
+class PointConfig:
+    """``tune.mode=evaluate``: the gains the training objective is evaluated at, one key per gain
+    so that a Hydra sweeper can search each (null: the tuner's start value)."""
+
+    k1: float | None = None
+    k2: float | None = None
+    k01: float | None = None
+    k3: float | None = None
+    k4: float | None = None
+    k02: float | None = None
+
+
+@dataclasses.dataclass
 class TuneConfig:
     # -- budget ------------------------------------------------------------------------------
     steps: int = 100  # gradient evaluations (one optax update after each but the last)
@@ -249,6 +262,10 @@ class TuneConfig:
     front_max: float = 4.0
     front_steps: int | None = None  # steps per point; None: tune.steps
     random_search: bool = False  # also a random-search baseline at the same budget (front and report)
+    # -- "tune": descend; "evaluate": the training objective at tune.at (normalised at the start),
+    # one forward run, returned as the job's value (hydra/sweeper=fjtune_optuna minimises it)
+    mode: str = "tune"
+    at: PointConfig = field(default_factory=PointConfig)
 
 
 # ---- the root ------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
@@ -49,6 +50,34 @@ def gains_text(gains) -> str:
     return " ".join(f"{g}={v:.4g}" for g, v in zip(GAIN_NAMES, np.asarray(gains)))
 
 
+def _setup(robot: Robot, train: SimParams, settings: SimSettings, controller: str, config: TuneConfig,
+           step: StepControl, start, memory_budget_mb: float) -> tuple[Space, Goals, Objective, Trainer]:
+    """What the tuner and a gradient-free search of its objective share: the space, the goals,
+    the objective (not yet normalised) and the trainer, whose batch carries the start's gains."""
+    if controller not in CONTROLLERS:
+        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
+    space = space_from(config, np.asarray(train.gains[0] if start is None else start, float))
+    if start is not None and config.start is None:
+        space = dataclasses.replace(space, start=np.clip(np.asarray(start, float), space.lower, space.upper))
+    obj = objective_from(config, settings.t_end - settings.settle_time)
+    m = len(space.free)
+    # The tangents multiply the forward run's carry by 1 + m.
+    chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
+    train = with_gains(train, space.start)
+    trainer = Trainer(robot, controller, settings, step, train, space.free, space.gains, chunk, config.gradient)
+    return space, goals_from(config), obj, trainer
+
+
+def _normalized(config: TuneConfig, obj: Objective, s0) -> Objective:
+    return objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok) if config.normalize else obj
+
+
+def _entry(value, g: dict, s, info: dict) -> dict:
+    """One evaluation's record: its cost, each goal's g, feasibility, the worst peak, the numerics."""
+    return {"cost": float(value), **{f"g_{k}": float(v) for k, v in g.items()}, "feasible": feasible(g),
+            "peak_torque": float(np.max(np.where(s.ok, s.peak_torque, -np.inf))), **info}
+
+
 def tune(
     robot: Robot,
     train: SimParams,
@@ -69,25 +98,12 @@ def tune(
     constraints of an augmented Lagrangian. The result's ``gains`` are the lowest-cost
     iterate that meets every goal on the training draws.
     """
-    if controller not in CONTROLLERS:
-        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
-    space = space_from(config, np.asarray(train.gains[0] if start is None else start, float))
-    if start is not None and config.start is None:
-        space = dataclasses.replace(space, start=np.clip(np.asarray(start, float), space.lower, space.upper))
-    goals = goals_from(config)
+    space, goals, obj, trainer = _setup(robot, train, settings, controller, config, step, start, memory_budget_mb)
     opt = optimizer(config.optimizer, config.lr, config.clip_norm, config.max_bad_steps)
-    obj = objective_from(config, settings.t_end - settings.settle_time)
-    m = len(space.free)
-    # The tangents multiply the forward run's carry by 1 + m.
-    chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
-    train = with_gains(train, space.start)
-    trainer = Trainer(robot, controller, settings, step, train, space.free, space.gains, chunk, config.gradient)
     B = int(np.shape(train.gains)[0])
 
     cache = [trainer(space.theta0)]  # the start's evaluation: sets the scales, is the first step
-    if config.normalize:
-        s0 = cache[0][0]
-        obj = objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok)
+    obj = _normalized(config, obj, cache[0][0])
     al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
     history: list[dict] = []
 
@@ -97,9 +113,7 @@ def tune(
         g, dg = constraints(goals, s, info["failures"] / B)
         pen, dpen = al.penalty(g, dg)
         al.observe(g)
-        history.append({"cost": float(value), **{f"g_{k}": float(v) for k, v in g.items()},
-                        "feasible": feasible(g), "peak_torque": float(np.max(np.where(s.ok, s.peak_torque, -np.inf))),
-                        **info})
+        history.append(_entry(value, g, s, info))
         return float(value) + pen, np.asarray(grad) + dpen
 
     descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=config.patience,
@@ -112,4 +126,43 @@ def tune(
     return dataclasses.replace(result, gains=result.gains_at(candidates[0]) if candidates else None)
 
 
-__all__ = ["tune", "TuneResult", "TuneConfig", "Goals", "Objective", "Space", "Descent", "Sensitivity", "gains_text"]
+class TrainingObjective:
+    """The tuner's training objective as a function of the six gains, by forward runs alone:
+    the space, the training step and failure verification, the normalisation at the start and
+    the hard goals of :func:`tune` (built by the same code), so that a gradient-free search
+    (``tune.mode=evaluate``, the Optuna baseline) minimises exactly what the tuner descends.
+
+    Building it runs the batch once at the start (the scales); each call is one more forward
+    run. Its record's ``value`` is what a minimiser gets: the cost where the iterate meets every
+    hard goal on the training draws; otherwise the cost plus ``failure_penalty * (1 + the total
+    violation)`` (a goal every member failed to measure counts as violated by 1), so that an
+    infeasible trial ranks behind every feasible one with a cost below the penalty, the less
+    violating first. The tuner's own augmented Lagrangian is not a function of the gains alone
+    (its multipliers move), so it cannot serve here.
+    """
+
+    def __init__(self, robot: Robot, train: SimParams, *, settings: SimSettings = SimSettings(),
+                 controller: str = "observer", config: TuneConfig = TuneConfig(), step: StepControl = StepControl(),
+                 start: Float[np.ndarray, "6"] | None = None, memory_budget_mb: float = 2048.0):
+        self.space, self.goals, obj, self._trainer = _setup(robot, train, settings, controller, config, step, start,
+                                                           memory_budget_mb)
+        self._batch = int(np.shape(train.gains)[0])
+        s0, info0 = self._trainer.forward(self.space.theta0)
+        self.objective = _normalized(config, obj, s0)
+        self.start = self._record(s0, info0)
+
+    def __call__(self, gains: Float[np.ndarray, "6"]) -> dict:
+        """The record at ``gains`` (checked and clipped into the box by :meth:`.Space.point`)."""
+        gains = self.space.point(dict(zip(GAIN_NAMES, map(float, np.asarray(gains, float)))))
+        return self._record(*self._trainer.forward(np.log(gains[list(self.space.free)])))
+
+    def _record(self, s, info: dict) -> dict:
+        value = objective.cost(self.objective, jnp.asarray(s.rms_error), jnp.asarray(s.rms_torque), jnp.asarray(s.ok))
+        g, _ = constraints(self.goals, s, info["failures"] / self._batch)
+        entry = _entry(value, g, s, info)
+        violation = sum(max(0.0, v) if np.isfinite(v) else 1.0 for v in g.values())
+        penalty = 0.0 if entry["feasible"] else self.objective.failure_penalty * (1.0 + violation)
+        return {"value": entry["cost"] + penalty, **entry}
+
+
+__all__ = ["tune", "TuneResult", "TrainingObjective", "TuneConfig", "Goals", "Objective", "Space", "Descent", "Sensitivity", "gains_text"]

@@ -35,6 +35,30 @@ class Space:
         idx = list(self.free)
         return np.log(self.lower[idx]), np.log(self.upper[idx])
 
+    def point(self, given: dict, key: str = "tune.at") -> Float[np.ndarray, "6"]:
+        """The six gains named in ``given`` (a gain left out or None: its start), each finite,
+        > 0 and inside the box, a frozen one at its start; FjtuneError naming ``key.GAIN`` of
+        the first bad one. Values past a bound by rounding (a log-uniform draw of exp(log(bound)))
+        are clipped onto it."""
+        out = self.start.copy()
+        for i, g in enumerate(GAIN_NAMES):
+            v = given.get(g)
+            if v is None:
+                continue
+            name = f"{key}.{g}"
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise FjtuneError(name, v, "must be a finite number > 0 (or null: the start's)")
+            if i not in self.free:
+                if not math.isclose(v, self.start[i], rel_tol=1e-12):
+                    raise FjtuneError(name, v, f"frozen (tune.freeze) at its start {self.start[i]:.17g}")
+                continue
+            lo, hi = self.lower[i], self.upper[i]
+            if not lo * (1 - 1e-12) <= v <= hi * (1 + 1e-12):
+                raise FjtuneError(name, v, f"must lie in the tuner's box [{lo:.6g}, {hi:.6g}] "
+                                           "(tune.lower/upper, or tune.lower_factor/upper_factor x the start)")
+            out[i] = min(max(float(v), lo), hi)
+        return out
+
     def gains(self, theta: Float[Array, " m"]) -> Float[Array, "6"]:
         """All six gains for the free log-gains ``theta`` (traceable)."""
         return with_log_gains(jnp.asarray(self.start), self.free, theta)

@@ -58,7 +58,23 @@ class Trainer:
     def __call__(self, theta) -> tuple[Sensitivity, dict]:
         gains = np.asarray(self.gains_of(theta))
         dt = self.step_at(gains)
-        s = self._fn(dt)(theta)
+        return self._verified(self._fn(dt)(theta), gains, dt)
+
+    def forward(self, theta) -> tuple[Sensitivity, dict]:
+        """The same evaluation without the derivatives (zero): one forward run of the batch at
+        the same step with the same verification of failures, what a gradient-free search pays
+        for the tuner's objective at ``theta``."""
+        gains = np.asarray(self.gains_of(theta))
+        dt = self.step_at(gains)
+        met, _, _ = self._engine.run(with_gains(self.train, gains), dt)
+        zero = np.zeros((len(met["status"]), len(self.free)))
+        s = Sensitivity(rms_error=met["rms_error"], rms_torque=met["rms_torque"], smooth_peak=met["smooth_peak"],
+                        peak_torque=met["peak_torque"], ok=Status.is_ok(met["status"]), d_rms_error=zero,
+                        d_rms_torque=zero, d_smooth_peak=zero)
+        return self._verified(s, gains, dt)
+
+    def _verified(self, s: Sensitivity, gains, dt: float) -> tuple[Sensitivity, dict]:
+        """``s`` with its failures re-run at dt/refine_factor: those that do not repeat are numerical."""
         failed = np.flatnonzero(~np.asarray(s.ok))
         numerical = np.zeros(0, int)
         if len(failed):

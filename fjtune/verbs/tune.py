@@ -14,14 +14,17 @@ import math
 from pathlib import Path
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from ..config import Config, gains_of, problem_from, step_control_from
+from ..config import validate as validate_config
+from ..config.schema import PointConfig
 from ..errors import FjtuneError
 from ..io import save_figure, write_json, write_npz, write_text
 from ..report.tune_figures import closed_loops, cost_history, trade_off_front
 from ..study.tables import csv_text
 from ..sim.problem import GAIN_NAMES
-from ..tune import gains_text, tune
+from ..tune import TrainingObjective, gains_text, tune
 from ..tune.baseline import random_search
 from ..tune.evaluation import (HELDOUT_KEYS, WORST_KEYS, goals_met, heldout_runs, shortfall, theorem_beside,
                                training_and_heldout, training_settings)
@@ -30,6 +33,9 @@ from ..tune.loop import check_budget, optimizer
 from ..tune.objective import objective_from
 from ..tune.sensitivity import batch_function
 from ..tune.space import space_from
+
+
+MODES = ("tune", "evaluate")
 
 
 def validate(c: Config) -> None:
@@ -68,6 +74,56 @@ def validate(c: Config) -> None:
                           t.al_every if t.al_every < 1 else t.al_rho, "must be >= 1 (al_every) and > 0 (al_rho)")
     optimizer(t.optimizer, t.lr, t.clip_norm, t.max_bad_steps)
     batch_function(t.gradient)
+    if t.mode not in MODES:
+        raise FjtuneError("tune.mode", t.mode, f"must be one of {', '.join(MODES)}")
+    given = {g: v for g, v in dataclasses.asdict(t.at).items() if v is not None}
+    if t.mode == "evaluate":
+        if t.front:
+            raise FjtuneError("tune.front", t.front, "must be 0 with tune.mode=evaluate (one point, no front)")
+        space_from(t, gains_of(c)).point(given)
+    elif given:
+        raise FjtuneError(f"tune.at.{next(iter(given))}", next(iter(given.values())),
+                          "is read by tune.mode=evaluate only (the descent starts at tune.start)")
+
+
+def validate_search(c: Config) -> None:
+    """Under a search sweeper (Optuna), which minimises the number each job returns: only
+    ``tune.mode=evaluate`` returns one."""
+    if c.tune.mode != "evaluate":
+        raise FjtuneError("tune.mode", c.tune.mode, "must be evaluate under a search sweeper (hydra/sweeper="
+                          "fjtune_optuna): it minimises the number each job returns, and only evaluate returns one")
+
+
+def register() -> None:
+    """The resolvers of ``conf/hydra/sweeper/fjtune_optuna.yaml``, which must exist before Hydra
+    composes it: ``${fjtune.tune_box:GAIN}``, the gain's search dimension in the tuner's box
+    (``tag(log, interval(lower, upper))``; ``null``, the start, where it is frozen), and
+    ``${fjtune.tune_budget:}``, the tuner's budget in forward runs, tune.steps x (1 + the free
+    gains): each of its evaluations carries 1 + m tangent directions. Both read the composed
+    config, so the search space is the box of whatever experiment and overrides are given."""
+    for name, fn in (("fjtune.tune_box", _box_dimension), ("fjtune.tune_budget", _budget)):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, fn)
+
+
+def _task(root) -> Config:
+    """The validated task config of a composed root (the hydra node left out)."""
+    task = OmegaConf.masked_copy(root, [k for k in root if k != "hydra"])
+    return validate_config(OmegaConf.merge(OmegaConf.structured(Config), task))
+
+
+def _box_dimension(gain: str, *, _root_) -> str:
+    c = _task(_root_)
+    space = space_from(c.tune, gains_of(c))
+    i = GAIN_NAMES.index(gain)
+    if i not in space.free:
+        return "null"
+    return f"tag(log, interval({float(space.lower[i])!r}, {float(space.upper[i])!r}))"
+
+
+def _budget(*, _root_) -> int:
+    c = _task(_root_)
+    return c.tune.steps * (1 + len(space_from(c.tune, gains_of(c)).free))
 
 
 def _record(res, heldout: dict, theorem: dict, chosen: str | None, labels: dict, goals) -> dict:
@@ -104,9 +160,11 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
     return res, _record(res, heldout, theorem, chosen, labels, res.goals), runs, time, chosen
 
 
-def main(cfg: Config, outdir: Path) -> dict:
+def main(cfg: Config, outdir: Path) -> dict | float:
     validate(cfg)
     problem = problem_from(cfg)
+    if cfg.tune.mode == "evaluate":
+        return evaluate_main(cfg, problem, outdir)
     train, held = training_and_heldout(cfg, problem.params)
     if cfg.tune.front:
         return front_main(cfg, problem, train, held, outdir)
@@ -139,6 +197,41 @@ def main(cfg: Config, outdir: Path) -> dict:
                              problem.settings.settle_time), outdir / "tune_closed_loops.png", dpi=110)
     print(summary(cfg.name, out, res.start, rec["tuned"]["gains"] if chosen else None), flush=True)
     return out
+
+
+# One objective per configuration (tune.at aside) and process: the trials of a multirun that
+# Hydra's launcher runs in one process share its start run and compiled programs.
+_OBJECTIVES: dict[str, TrainingObjective] = {}
+
+
+def training_objective(cfg: Config, problem) -> TrainingObjective:
+    """The tuner's training objective of ``cfg``: its training draws and horizon, its goals, normalised at its start."""
+    key = repr(dataclasses.replace(cfg, tune=dataclasses.replace(cfg.tune, at=PointConfig())))
+    if key not in _OBJECTIVES:
+        _OBJECTIVES.clear()
+        train, _ = training_and_heldout(cfg, problem.params)
+        _OBJECTIVES[key] = TrainingObjective(problem.robot, train, settings=training_settings(cfg),
+                                             controller=problem.controller, config=cfg.tune, step=problem.step,
+                                             memory_budget_mb=cfg.sim.memory_budget_mb)
+    return _OBJECTIVES[key]
+
+
+def evaluate_main(cfg: Config, problem, outdir: Path) -> float:
+    """``tune.mode=evaluate``: the training objective at ``tune.at``, one forward run of the
+    training batch; writes ``evaluate.json`` and returns the value a minimiser gets (Hydra hands
+    it to the sweeper: the Optuna baseline minimises it)."""
+    f = training_objective(cfg, problem)
+    gains = f.space.point(dataclasses.asdict(cfg.tune.at))
+    rec = f(gains)
+    t = cfg.tune
+    write_json(outdir / "evaluate.json", {
+        "experiment": cfg.name, "gains": dict(zip(GAIN_NAMES, map(float, gains))), **rec,
+        "start": {"gains": dict(zip(GAIN_NAMES, map(float, f.space.start))), **f.start},
+        "goals": dataclasses.asdict(f.goals), "objective": dataclasses.asdict(f.objective),
+        "train_ids": [0, t.train_seeds], "horizon": training_settings(cfg).t_end})
+    note = "" if rec["feasible"] else " (misses a hard goal on the training draws: penalised)"
+    print(f"{cfg.name}: training objective {rec['value']:.6g} at {gains_text(gains)}{note}", flush=True)
+    return float(rec["value"])
 
 
 def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
