@@ -82,12 +82,21 @@ def explain(exc: BaseException, overrides: Sequence[str]) -> FjtuneError:
             return FjtuneError(e.full_key, given(e.full_key), str(e).splitlines()[0])
         key = re.match(r"Could not override '([^']+)'", str(e))
         if key:
-            parent = key.group(1).rpartition(".")[0]
-            node = OmegaConf.select(OmegaConf.structured(Config), parent) if parent else OmegaConf.structured(Config)
-            keys = ", ".join(node.keys()) if node is not None and hasattr(node, "keys") else "see conf/"
-            return FjtuneError(key.group(1), given(key.group(1)), f"unknown key; keys here: {keys}")
+            return FjtuneError(key.group(1), given(key.group(1)), unknown_key(key.group(1)))
     text = " ".join(str(exc).replace("Set the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.", "").split())
     return FjtuneError("overrides", " ".join(overrides), text)
+
+
+def unknown_key(key: str) -> str:
+    """What is allowed instead of an unknown dotted key: the keys of its nearest section that exists."""
+    root = OmegaConf.structured(Config)
+    parts = key.split(".")
+    for depth in range(len(parts) - 1, -1, -1):
+        where = ".".join(parts[:depth])
+        node = OmegaConf.select(root, where) if where else root
+        if node is not None and hasattr(node, "keys"):
+            return f"unknown key; keys {f'of {where}' if where else 'at the top'}: {', '.join(node.keys())}"
+    return "unknown key; see conf/ and fjtune/config/schema.py"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -108,8 +108,9 @@ def validate(cfg) -> Config:
     require_choice("controller.kind", c.controller.kind, tuple(CONTROLLERS))
     _montecarlo(c)
     s = c.sim
+    require_positive("sim.t_end", s.t_end)  # before the step checks, which divide by them
+    require_positive("sim.save_every", s.save_every)
     _step(c)
-    require_positive("sim.t_end", s.t_end)
     settings = settings_from(c)
     settings.n_steps, settings.save_stride  # raise if not multiples of dt
     if c.controller.kind == "difference":

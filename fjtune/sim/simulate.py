@@ -34,6 +34,7 @@ from ..runtime import float64_scope
 from . import forward, shard, stability, verify
 from .closed_loop import ClosedLoop
 from .configured import Problem
+from .inputs import check_batch
 from .problem import SimParams, SimSettings, StepControl, batch_size, padded_chunks
 from .step import Stepper
 
@@ -214,6 +215,7 @@ def simulate(
                             dtype=dtype, progress=progress)
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
+    check_batch(robot, params)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
     engine = Engine(robot, controller, settings, chunk_size, memory_budget_mb, progress)
     B = batch_size(params)
