@@ -161,7 +161,7 @@ def test_run_directory_has_tables_record_and_figures(swept):
     t = rec["timings"]
     assert t["engine_s"] >= t["engine_compile_s"] >= 0 and t["engine_run_s"] > 0 and t["total_s"] >= t["engine_s"]
     assert rec["versions"]["jax"] and rec["config"]["sweep"]["seeds"] == SEEDS
-    assert rec["chunks"] == {"size": 8, "count": 2, "computed": [0, 1], "reused": []}
+    assert rec["chunks"] == {"size": 8, "count": 2, "computed": [0, 1], "reused": [], "replaced": []}
 
 
 def test_samples_csv_has_every_drawn_number_and_a_sample_replays_bit_for_bit(swept, tmp_path, monkeypatch):

@@ -147,6 +147,15 @@ class SweepConfig:
     fresh: bool = False  # recompute every chunk even if the store has it
     figures: bool = True
     distributed: bool = False  # jax.distributed.initialize() first (multi-host, e.g. SLURM)
+    # With distributed: process 0's host:port, the process count and this process's rank; null:
+    # detected by JAX (SLURM's SLURM_* variables, Open MPI; JAX_COORDINATOR_ADDRESS for the address)
+    coordinator: str | None = None
+    num_processes: int | None = None
+    process_id: int | None = None
+    # "i/N": this job computes only chunk k with k % N == i into sweep.store (a SLURM job array,
+    # a multirun); null: every chunk. merge: the whole sweep's tables from the store, nothing computed
+    shard: str | None = None
+    merge: bool = False
 
 
 # ---- python -m fjtune check (Theorem 3.1, shared/spec/theorem31.md) ---------------------------

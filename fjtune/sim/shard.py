@@ -1,9 +1,15 @@
 """The batch axis split across devices: a 1-D mesh and a NamedSharding over the members.
 
 With one device everything passes through untouched. With several (GPUs on one host, or every
-process's devices after ``jax.distributed.initialize()``), each chunk's members are split evenly
-over the devices and the distinct reference rows are replicated; members never interact, so
-each device runs its share of the same program and the numbers do not change.
+process's devices after :func:`initialize`), each chunk's members are split evenly over the
+devices and the distinct reference rows are replicated; members never interact, so each device
+runs its share of the same program and the numbers do not change.
+
+Several processes (``jax.distributed``) run the same program on the same host data: every
+process builds the whole chunk, fills only its own devices' shards (:func:`place`) and gets
+every member's results back (:func:`fetch`). What they decide on the host must then agree, or
+their shards would belong to different chunks: :func:`agree` hands every process process 0's
+decision, :func:`same_everywhere` checks that they run the same thing.
 """
 
 from __future__ import annotations
@@ -53,3 +59,36 @@ def fetch(tree):
     if jax.process_count() == 1:
         return jax.device_get(tree)
     return multihost_utils.process_allgather(tree, tiled=True)
+
+
+def initialize(coordinator: str | None = None, num_processes: int | None = None,
+               process_id: int | None = None) -> None:
+    """``jax.distributed.initialize``; before any JAX computation. None leaves a value to JAX's
+    detection (SLURM's ``SLURM_*`` variables, Open MPI; ``JAX_COORDINATOR_ADDRESS``,
+    ``JAX_COORDINATOR_PORT``). On CPU the processes exchange results over gloo (JAX's default
+    ``jax_cpu_collectives_implementation``); each keeps its own CPU device count."""
+    from ..errors import FjtuneError
+
+    try:
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                                   process_id=process_id)
+    except (ValueError, TypeError, RuntimeError) as e:
+        given = {"sweep.coordinator": coordinator, "sweep.num_processes": num_processes, "sweep.process_id": process_id}
+        raise FjtuneError("sweep.distributed", True, f"jax.distributed.initialize failed ({str(e).splitlines()[0]}) "
+                          f"with {', '.join(f'{k}={v}' for k, v in given.items())}: outside SLURM or Open MPI give "
+                          "all three (or JAX_COORDINATOR_ADDRESS and the other two)") from None
+
+
+def agree(host: np.ndarray) -> np.ndarray:
+    """Process 0's copy of a small integer host array, on every process (itself with one)."""
+    if jax.process_count() == 1:
+        return np.asarray(host)
+    return np.asarray(multihost_utils.broadcast_one_to_all(np.asarray(host, np.int32)))
+
+
+def same_everywhere(data: bytes) -> bool:
+    """Whether every process passed the same bytes (True with one process)."""
+    if jax.process_count() == 1:
+        return True
+    every = np.asarray(multihost_utils.process_allgather(np.frombuffer(data, np.uint8)))
+    return bool(np.all(every == every[0]))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +19,14 @@ import numpy as np
 from ..config import Config
 from ..io import write_json, write_npz
 
-# What does not change the numbers or the chunk layout: where results go, and how we watch.
+# What does not change the numbers or the chunk layout: where results go, how we watch, and how
+# the work is split (processes, shards, merge): every shard of a sweep shares one store directory.
 _EXCLUDED = {("sweep", "store"), ("sweep", "fresh"), ("sweep", "figures"), ("sweep", "distributed"),
-             ("sim", "progress")}
+             ("sweep", "coordinator"), ("sweep", "num_processes"), ("sweep", "process_id"),
+             ("sweep", "shard"), ("sweep", "merge"), ("sim", "progress")}
+# What np.load raises on a file that is not a whole npz of plain arrays (truncated, garbage,
+# pickled objects): such a chunk is recomputed, never trusted.
+_UNREADABLE = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile)
 
 
 def keyed_config(cfg: Config) -> dict:
@@ -50,14 +56,20 @@ class ChunkStore:
     def path(self, k: int) -> Path:
         return self.root / f"chunk_{k:05d}.npz"
 
-    def load(self, k: int, size: int) -> dict | None:
-        """Chunk k's arrays, or None if it is missing or not of the expected length."""
+    def load(self, k: int, size: int, names=()) -> dict | None:
+        """Chunk k's arrays, or None if it is missing, unreadable (truncated, not an npz), lacks
+        one of ``names`` or has an array not of length ``size``: the caller recomputes it."""
         p = self.path(k)
         if not p.exists():
             return None
-        with np.load(p) as z:
-            out = {name: z[name] for name in z.files}
-        return out if all(len(v) == size for v in out.values()) else None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                out = {name: z[name] for name in z.files}
+        except _UNREADABLE:
+            return None
+        if not (set(names) <= set(out) and all(v.ndim >= 1 and len(v) == size for v in out.values())):
+            return None
+        return out
 
     def save(self, k: int, arrays: dict) -> Path:
         return write_npz(self.path(k), **arrays)

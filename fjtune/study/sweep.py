@@ -13,6 +13,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,12 +30,14 @@ from ..sim.simulate import chunk_size_for, simulate
 from .axes import with_value
 from .grid import Grid, grid_from
 from .samples import sample_params, tau_bound
+from .shards import chunks_of, missing_error
 from .store import ChunkStore, chunk_ranges, config_hash
 from .timing import measured
 
 # What the store keeps per sample: the measures, the verdict and the numerics behind it.
 RESULT_NAMES = (*METRIC_NAMES, "status", "t_final", "saturated_fraction", "peak_state", "dt", "step_margin",
                 "verified", "bound_change")
+STORED_NAMES = ("gains", "tau", *RESULT_NAMES)  # a chunk file without one of these is recomputed
 
 
 def plan(cfg: Config) -> Grid:
@@ -62,9 +65,11 @@ def plan(cfg: Config) -> Grid:
 
 
 def chunk_size(cfg: Config, robot: Robot, settings: SimSettings, n_samples: int) -> int:
-    """sim.chunk_size if given, else the memory budget's, evened out over the chunks it takes."""
+    """sim.chunk_size if given, else the memory budget's, evened out over the chunks it takes and
+    rounded up to the device count. A given size is kept as it is (the engine pads each chunk to
+    the devices), so jobs with different device counts share a store (``sweep.shard``)."""
     if cfg.sim.chunk_size is not None:
-        return shard.round_to_devices(cfg.sim.chunk_size)
+        return cfg.sim.chunk_size
     cap = chunk_size_for(robot, settings, False, cfg.sim.memory_budget_mb)
     return shard.round_to_devices(math.ceil(n_samples / math.ceil(n_samples / cap)))
 
@@ -83,6 +88,11 @@ class Prepared:
     hash: str
     store: ChunkStore
     versions: dict
+
+    @property
+    def ranges(self) -> list[range]:
+        """Each chunk's samples, chunk k at index k."""
+        return chunk_ranges(self.grid.n_samples, self.chunk_size)
 
 
 def prepare(cfg: Config) -> Prepared:
@@ -104,27 +114,57 @@ def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
     # The short last chunk is filled with samples from the start (not copies of one): every chunk
     # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
     ids = np.arange(r.start, r.start + job.chunk_size) % job.grid.n_samples
+    # Drawn as the problem's numbers, then made the engine's (sim.precision), so that the table
+    # records the very numbers simulated (a float32 sweep's gains are float32 values).
+    dtype = jnp.dtype(cfg.sim.precision)
+    engine_numbers = lambda tree: jax.tree.map(lambda a: jnp.asarray(a, dtype), tree)
     with measured(timings, "draw_s"):
-        params = sample_params(job.base, job.grid, cfg.montecarlo, cfg.seed, ids, cfg.gains.scale)
+        params = engine_numbers(sample_params(job.base, job.grid, cfg.montecarlo, cfg.seed, ids, cfg.gains.scale))
     with measured(timings, "engine_s", "engine_compile_s"):
         res = simulate(job.robot, params, controller=job.controller, settings=job.settings, step=job.step,
-                       chunk_size=job.chunk_size, dtype=jnp.dtype(cfg.sim.precision))
-    got = {"gains": np.asarray(params.gains), **drawn_numbers(job.base, params),
+                       chunk_size=job.chunk_size, dtype=dtype)
+    got = {"gains": np.asarray(params.gains), **drawn_numbers(engine_numbers(job.base), params),
            **{m: res.metrics[m] for m in RESULT_NAMES}}
     return {name: a[: len(r)] for name, a in got.items()}
 
 
-def compute(cfg: Config, job: Prepared, timings: dict, primary: bool) -> tuple[dict, list[int], list[int]]:
-    """(every sample's results, chunks computed, chunks reused from the store)."""
-    ranges = chunk_ranges(job.grid.n_samples, job.chunk_size)
-    chunks = enumerate(ranges)
+def stored(job: Prepared, ks: list[int]) -> tuple[dict[int, dict], list[int]]:
+    """({k: chunk k's arrays} for the chunks ``ks`` the store holds whole, the chunks whose file
+    is there but unreadable or of the wrong length: those are recomputed, never used)."""
+    found = {k: got for k in ks if (got := job.store.load(k, len(job.ranges[k]), STORED_NAMES)) is not None}
+    return found, [k for k in ks if k not in found and job.store.path(k).exists()]
+
+
+def _agreed(job: Prepared, ks: list[int], found: dict[int, dict]) -> dict[int, dict]:
+    """With several processes, process 0's view of the store: a chunk it recomputes everyone
+    recomputes (their shards must belong to the same chunk), one it reuses everyone must read."""
+    have = shard.agree(np.array([k in found for k in ks], np.int32)).astype(bool)
+    for k, h in zip(ks, have):
+        if not h:
+            found.pop(k, None)
+        elif k not in found:
+            raise FjtuneError("sweep.store", str(job.store.root), f"this process cannot read chunk {k}, which process "
+                              "0 reuses: put sweep.store on a file system every process shares")
+    return found
+
+
+def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tuple[int, int] | None = None
+            ) -> tuple[dict, list[int], list[int], list[int]]:
+    """(the results of the chunks this job computes, in order: every chunk, or with ``part`` =
+    (i, N) those with k % N == i; chunks computed; reused from the store; replaced: their file
+    was unreadable or of the wrong length)."""
+    ranges = job.ranges
+    mine = chunks_of(len(ranges), part)
+    found, replaced = ({}, []) if cfg.sweep.fresh else stored(job, mine)
+    found = _agreed(job, mine, found)
+    chunks = [(k, ranges[k]) for k in mine]
     if cfg.sim.progress:
         from tqdm.auto import tqdm
 
-        chunks = tqdm(chunks, total=len(ranges), unit="chunk", desc=f"sweep {job.grid.n_samples} samples")
+        chunks = tqdm(chunks, unit="chunk", desc=f"sweep {sum(len(r) for _, r in chunks)} samples")
     done, computed, reused = [], [], []
     for k, r in chunks:
-        got = None if cfg.sweep.fresh else job.store.load(k, len(r))
+        got = found.get(k)
         if got is None:
             got = compute_chunk(cfg, job, r, timings)
             if primary:
@@ -133,4 +173,15 @@ def compute(cfg: Config, job: Prepared, timings: dict, primary: bool) -> tuple[d
         else:
             reused.append(k)
         done.append(got)
-    return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused
+    return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused, replaced
+
+
+def merged(job: Prepared) -> dict:
+    """Every sample's results from the store alone (``sweep.merge``); FjtuneError naming the
+    chunks that are missing or unreadable."""
+    n = len(job.ranges)
+    found, _ = stored(job, list(range(n)))
+    missing = [k for k in range(n) if k not in found]
+    if missing:
+        raise missing_error(missing, n, job.store.root)
+    return {name: np.concatenate([found[k][name] for k in range(n)]) for name in found[0]}

@@ -4,6 +4,11 @@ The samples are computed chunk by chunk by :mod:`fjtune.study.sweep` (resumable 
 store); this writes ``samples.csv`` (every number simulated and drawn, the measures),
 ``summary.csv`` (per grid point, with Theorem 3.1's columns), ``sweep.json`` (config, versions,
 chunks, timings) and the figures into the run directory.
+
+Split over jobs (:mod:`fjtune.study.shards`): ``sweep.shard=i/N`` computes a share of the
+chunks into the store and writes only ``sweep.json``; ``sweep.merge=true`` writes the whole
+sweep's files from the store. Over processes (``sweep.distributed=true``): every process
+computes every chunk's own shards (:mod:`fjtune.sim.shard`), process 0 writes.
 """
 
 from __future__ import annotations
@@ -18,64 +23,102 @@ from ..config import Config
 from ..errors import FjtuneError
 from ..io import check_writable, save_figure, write_json, write_text
 from ..report import sweep_figures
+from ..sim import shard
 from ..sim.metrics import summarize
 from ..sim.status import Status
 from ..study.grid import Grid
-from ..study.sweep import compute, plan, prepare
+from ..study.shards import chunks_of, missing_error, shard_of
+from ..study.sweep import compute, merged, plan, prepare
 from ..study.tables import bands, csv_text, point_rows, sample_rows
 from ..study.theory_columns import with_theory
 from ..study.timing import measured
 
 
 def validate(cfg: Config) -> None:
-    """The grid and its values, and a writable store (before any directory exists)."""
+    """The grid and its values, a writable store, the split keys (before any directory exists);
+    a merge's chunks must all be in the store."""
     plan(cfg)
     if cfg.montecarlo.draw is not None:
         raise FjtuneError("montecarlo.draw", cfg.montecarlo.draw,
                           "replays one draw with the simulate verb; a sweep draws sweep.seeds per grid point")
     check_writable(cfg.sweep.store, "sweep.store")
+    s = cfg.sweep
+    for key in ("coordinator", "num_processes", "process_id"):
+        if getattr(s, key) is not None and not s.distributed:
+            raise FjtuneError(f"sweep.{key}", getattr(s, key), "needs sweep.distributed=true")
+    if s.num_processes is not None and s.num_processes < 1:
+        raise FjtuneError("sweep.num_processes", s.num_processes, "must be >= 1 (or null: detected)")
+    if s.process_id is not None and not (0 <= s.process_id < (s.num_processes or s.process_id + 1)):
+        raise FjtuneError("sweep.process_id", s.process_id, f"must be in [0, sweep.num_processes={s.num_processes})")
+    part = shard_of(cfg)
+    if part is not None or s.merge:  # not distributed: JAX may start here
+        job = prepare(cfg)
+        n = len(job.ranges)
+        chunks_of(n, part)
+        missing = [k for k in range(n) if s.merge and not job.store.path(k).exists()]
+        if missing:
+            raise missing_error(missing, n, job.store.root)
 
 
 def main(cfg: Config, outdir: Path) -> dict:
-    if cfg.sweep.distributed:
-        jax.distributed.initialize()  # before any computation; SLURM's variables say who is who
+    s = cfg.sweep
+    if s.distributed:  # before any computation; SLURM's variables or the sweep.* keys say who is who
+        shard.initialize(s.coordinator, s.num_processes, s.process_id)
     primary = jax.process_index() == 0  # the one process that writes
+    part = shard_of(cfg)
     timings: dict = {}
     with measured(timings, "total_s", "compile_s"):
         job = prepare(cfg)
+        if not shard.same_everywhere(bytes.fromhex(job.hash)):
+            raise FjtuneError("sweep.distributed", True, "the processes run different configs (their hashes differ): "
+                              "start every process with the same command")
         grid = job.grid
         if primary:
             job.store.describe({"hash": job.hash, "chunk_size": job.chunk_size, "samples": grid.n_samples,
                                 "versions": job.versions, "config": dataclasses.asdict(cfg)})
-        results, computed, reused = compute(cfg, job, timings, primary)
-        if primary:
+        if s.merge:
+            results, computed, replaced = merged(job), [], []
+            reused = list(range(len(job.ranges)))
+        else:
+            results, computed, reused, replaced = compute(cfg, job, timings, primary, part)
+        if primary and part is None:  # a shard's samples are a part: its tables come from the merge
             with measured(timings, "write_s"):
                 per_point = with_theory(cfg, grid.per_point_value(results["gains"]), point_rows(grid, results))
                 write_text(outdir / "samples.csv", csv_text(sample_rows(grid, results)))
                 write_text(outdir / "summary.csv", csv_text(per_point))
-            if cfg.sweep.figures:
+            if s.figures:
                 with measured(timings, "figures_s"):
-                    save_figures(grid, results, per_point, outdir, f"{cfg.name}: sweep {cfg.sweep.name}")
+                    save_figures(grid, results, per_point, outdir, f"{cfg.name}: sweep {s.name}")
     timings["engine_run_s"] = timings.get("engine_s", 0.0) - timings.get("engine_compile_s", 0.0)
     record = {
-        "experiment": cfg.name, "sweep": cfg.sweep.name, "hash": job.hash, "store": str(job.store.root.resolve()),
+        "experiment": cfg.name, "sweep": s.name, "hash": job.hash, "store": str(job.store.root.resolve()),
         "samples": grid.n_samples, "grid_points": grid.n_points, "seeds": grid.seeds,
         "axes": [{"key": k, "values": v} for k, v in zip(grid.keys, grid.values)],
-        "chunks": {"size": job.chunk_size, "count": len(computed) + len(reused), "computed": computed,
-                   "reused": reused},
-        "devices": jax.device_count(), "backend": jax.default_backend(),
+        "chunks": {"size": job.chunk_size, "count": len(job.ranges),
+                   "computed": computed, "reused": reused, "replaced": replaced},
+        "shard": s.shard, "merge": s.merge,
+        "devices": jax.device_count(), "processes": jax.process_count(), "backend": jax.default_backend(),
         "jax_cache_dir": jax.config.jax_compilation_cache_dir, "summary": summarize(results),
         "timings": timings, "versions": job.versions, "config": dataclasses.asdict(cfg),
     }
     if primary:
         write_json(outdir / "sweep.json", record)
-    s = record["summary"]
-    print(f"{cfg.name}: {grid.n_samples} samples ({grid.n_points} points x {grid.per_point}), "
-          f"{len(computed)} chunks computed, {len(reused)} reused; failures {s['failures']}; "
-          f"ultimate bound median {s['ultimate_bound_median']:.4g} max {s['ultimate_bound_max']:.4g}; "
-          f"{timings['total_s']:.1f} s (engine {timings.get('engine_s', 0.0):.1f} s, of which compile "
-          f"{timings.get('engine_compile_s', 0.0):.1f} s) -> {outdir}")
+        print(_line(cfg, record, timings, outdir))
     return record
+
+
+def _line(cfg: Config, record: dict, timings: dict, outdir: Path) -> str:
+    """What the verb prints: the samples, the chunks, the failures, the bound, the time."""
+    c, sm = record["chunks"], record["summary"]
+    what = (f"shard {record['shard']}: {sm['count']} of {record['samples']} samples" if record["shard"] else
+            f"{record['samples']} samples ({record['grid_points']} points x {max(record['seeds'], 1)})")
+    chunks = f"{len(c['computed'])} chunks computed, {len(c['reused'])} {'merged' if record['merge'] else 'reused'}"
+    if c["replaced"]:
+        chunks += f" ({len(c['replaced'])} unreadable in the store, recomputed)"
+    engine, compiled = timings.get("engine_s", 0.0), timings.get("engine_compile_s", 0.0)
+    return (f"{cfg.name}: {what}, {chunks}; failures {sm['failures']}; ultimate bound median "
+            f"{sm['ultimate_bound_median']:.4g} max {sm['ultimate_bound_max']:.4g}; {timings['total_s']:.1f} s "
+            f"(engine {engine:.1f} s, of which compile {compiled:.1f} s) -> {outdir}")
 
 
 def save_figures(grid: Grid, results: dict, per_point: list[dict], outdir: Path, title: str) -> None:
