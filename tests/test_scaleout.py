@@ -222,31 +222,3 @@ def test_a_merge_with_an_unreadable_chunk_names_it_exit_2_nothing_written(shards
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and err[0].startswith(MISSING), r.stderr[-3000:]
     assert not (tmp_path / "run").exists()
-
-
-# ---- bad split keys ------------------------------------------------------------------------------
-
-BAD = {
-    "shard not i/N": (["sweep.shard=half"], "sweep.shard='half': must be i/N"),
-    "shard i >= N": (["sweep.shard=2/2"], "sweep.shard='2/2': must be i/N"),
-    "more shards than chunks": (["sweep.shard=0/3"], "the sweep has 2 chunk(s): N must be <= 2"),
-    "shard and merge": (["sweep.shard=0/2", "sweep.merge=true"], "sweep.merge=True: merges every shard's chunks"),
-    "merge and fresh": (["sweep.merge=true", "sweep.fresh=true"], "sweep.fresh=True: with sweep.merge=true"),
-    "shard and distributed": (["sweep.shard=0/2", "sweep.distributed=true"], "or one job over processes"),
-    "merge of nothing": (["sweep.merge=true"], "sweep.merge=True: no chunk of this sweep in"),
-    "process id alone": (["sweep.process_id=1"], "sweep.process_id=1: needs sweep.distributed=true"),
-    "process id too big": (["sweep.distributed=true", "sweep.num_processes=2", "sweep.process_id=2"],
-                           "sweep.process_id=2: must be in [0, sweep.num_processes=2)"),
-    "no processes": (["sweep.distributed=true", "sweep.num_processes=0"], "sweep.num_processes=0: must be >= 1"),
-}
-
-
-@pytest.mark.parametrize("case", list(BAD))
-def test_bad_split_keys_are_one_line_exit_2_and_write_nothing(case, tmp_path, capsys):
-    overrides, expected = BAD[case]
-    with pytest.raises(SystemExit) as exit_:
-        main(["sweep", *TINY, *overrides, f"hydra.run.dir={tmp_path / 'run'}", f"sweep.store={tmp_path / 'store'}"])
-    err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 2
-    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
-    assert list(tmp_path.iterdir()) == []

@@ -262,6 +262,18 @@ BAD = {
     "drawn and swept": (["sweep=delays", "montecarlo.tau1=[0.5,1.0]"], "conflicts with montecarlo.tau1"),
     "buffer too short": (["sweep=delays", "sim.tau_max=2"], "'plant.tau1=3': sim.tau_max=2.0"),
     "bad job in multirun": (["-m", "gains.k2=5,-1"], "gains.k2=-1"),
+    # splitting one sweep over jobs or processes (tests/test_scaleout.py runs the good cases)
+    "shard not i/N": (["sweep.shard=half"], "sweep.shard='half': must be i/N"),
+    "shard i >= N": (["sweep.shard=2/2"], "sweep.shard='2/2': must be i/N"),
+    "more shards than chunks": (["sweep.shard=1/2"], "the sweep has 1 chunk(s): N must be <= 1"),
+    "shard and merge": (["sweep.shard=0/2", "sweep.merge=true"], "sweep.merge=True: merges every shard's chunks"),
+    "merge and fresh": (["sweep.merge=true", "sweep.fresh=true"], "sweep.fresh=True: with sweep.merge=true"),
+    "shard and distributed": (["sweep.shard=0/2", "sweep.distributed=true"], "or one job over processes"),
+    "merge of nothing": (["sweep.merge=true"], "sweep.merge=True: no chunk of this sweep in"),
+    "process id alone": (["sweep.process_id=1"], "sweep.process_id=1: needs sweep.distributed=true"),
+    "process id too big": (["sweep.distributed=true", "sweep.num_processes=2", "sweep.process_id=2"],
+                           "sweep.process_id=2: must be in [0, sweep.num_processes=2)"),
+    "no processes": (["sweep.distributed=true", "sweep.num_processes=0"], "sweep.num_processes=0: must be >= 1"),
 }
 
 

@@ -8,7 +8,6 @@ test_study.py (single_link, 0.2 s, chunks of 8), so they share its compiled prog
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
