@@ -148,14 +148,17 @@ def _agreed(job: Prepared, ks: list[int], found: dict[int, dict]) -> dict[int, d
     return found
 
 
-def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tuple[int, int] | None = None
-            ) -> tuple[dict, list[int], list[int], list[int]]:
+def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tuple[int, int] | None = None,
+            replaced: list[int] | None = None) -> tuple[dict, list[int], list[int]]:
     """(the results of the chunks this job computes, in order: every chunk, or with ``part`` =
-    (i, N) those with k % N == i; chunks computed; reused from the store; replaced: their file
-    was unreadable or of the wrong length)."""
+    (i, N) those with k % N == i; chunks computed; chunks reused from the store). The chunks
+    whose file was there but unreadable or of the wrong length (recomputed) are appended to
+    ``replaced`` if given."""
     ranges = job.ranges
     mine = chunks_of(len(ranges), part)
-    found, replaced = ({}, []) if cfg.sweep.fresh else stored(job, mine)
+    found, damaged = ({}, []) if cfg.sweep.fresh else stored(job, mine)
+    if replaced is not None:
+        replaced += damaged
     found = _agreed(job, mine, found)
     chunks = [(k, ranges[k]) for k in mine]
     if cfg.sim.progress:
@@ -173,7 +176,7 @@ def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tupl
         else:
             reused.append(k)
         done.append(got)
-    return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused, replaced
+    return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused
 
 
 def merged(job: Prepared) -> dict:

@@ -76,11 +76,11 @@ def main(cfg: Config, outdir: Path) -> dict:
         if primary:
             job.store.describe({"hash": job.hash, "chunk_size": job.chunk_size, "samples": grid.n_samples,
                                 "versions": job.versions, "config": dataclasses.asdict(cfg)})
+        replaced: list[int] = []
         if s.merge:
-            results, computed, replaced = merged(job), [], []
-            reused = list(range(len(job.ranges)))
+            results, computed, reused = merged(job), [], list(range(len(job.ranges)))
         else:
-            results, computed, reused, replaced = compute(cfg, job, timings, primary, part)
+            results, computed, reused = compute(cfg, job, timings, primary, part, replaced)
         if primary and part is None:  # a shard's samples are a part: its tables come from the merge
             with measured(timings, "write_s"):
                 per_point = with_theory(cfg, grid.per_point_value(results["gains"]), point_rows(grid, results))
