@@ -12,7 +12,7 @@ and peak memory are its own:
             Monte-Carlo members over --t-end s: run time and peak RSS during the run
             (targets: gradient <= 3x the time and <= 2x the memory of the forward run)
   naive     the same three beside jax.grad (reverse mode) through the forward scan
-            (``run_batch``), at --naive-batch members over --naive-t-end s (reverse mode keeps
+            (``fjtune.sim.forward.run``), at --naive-batch members over --naive-t-end s (reverse mode keeps
             every step's residuals, so it does not fit the full size)
   tune      --steps tuning steps (no early stop) on --train members over --t-end s (target:
             100 steps in <= 5 min), then random search and Optuna's TPE (the command line's
@@ -76,15 +76,13 @@ def _problem(batch: int, t_end: float, extra=()):
     import numpy as np
 
     import fjtune
-    from fjtune.control import CONTROLLERS
-    from fjtune.sim.closed_loop import ClosedLoop
     from fjtune.sim.montecarlo import draw
 
     problem = fjtune.load("two_link", f"sim.t_end={t_end}", *extra)
     cfg, robot, kind, base, settings = (problem.config, problem.robot, problem.controller, problem.params,
                                         problem.settings)
     params = draw(base, cfg.montecarlo, cfg.seed, np.arange(batch))
-    return cfg, robot, kind, base, settings, ClosedLoop(robot.plant, CONTROLLERS[kind]), params
+    return cfg, robot, kind, base, settings, params
 
 
 def _timed(compile_fn, run_fn) -> dict:
@@ -105,33 +103,41 @@ def _timed(compile_fn, run_fn) -> dict:
 
 
 def measure(kind: str, batch: int, t_end: float) -> dict:
+    """One of forward / sensitivity / jacfwd / grad on the same batch, the engine's own
+    programs (one chunk, the members sharing their delays: the tuner's layout)."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    from fjtune.sim.integrate import run_batch, time_signatures
+    from fjtune.sim import forward, tangent
     from fjtune.sim.problem import with_gains
-    from fjtune.tune import objective, sensitivity
+    from fjtune.sim.simulate import Engine, _reference_rows
+    from fjtune.tune import objective
+    from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
 
-    _, robot, _, base, settings, loop, params = _problem(batch, t_end)
-    params = with_gains(params, base.gains)
-    sigs, idx = time_signatures(params)
-    theta = jnp.log(base.gains)
+    _, robot, kind_, base, settings, params = _problem(batch, t_end)
+    params = jax.tree.map(lambda a: np.asarray(a, np.float64), with_gains(params, base.gains))
+    stepper = Engine(robot, kind_, settings).stepper(settings.dt)
+    rows, idx = _reference_rows(params)
+    theta = jnp.log(jnp.asarray(base.gains))
     free = tuple(range(6))
+    set_gains = log_gains_setter(free)
 
     def cost(th):
-        m, _ = run_batch(loop, with_gains(params, jnp.exp(th)), sigs, idx, False)
+        g = jnp.broadcast_to(jnp.exp(th), params.gains.shape)
+        m = forward.run(stepper, params.replace(gains=g), rows, idx, shared_delays=True)[0]
         e, u = m["rms_error"], m["rms_torque"]
         return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
     if kind == "forward":
-        r = _timed(lambda: run_batch.lower(loop, params, sigs, idx, False).compile(),
-                   lambda c: c(params, sigs, idx))
+        run = jax.jit(lambda p: forward.run(stepper, p, rows, idx, shared_delays=True)[0])
+        r = _timed(lambda: run.lower(params).compile(), lambda c: c(params))
     elif kind == "sensitivity":
-        r = _timed(lambda: sensitivity._batch.lower(loop, free, theta, params, sigs, idx).compile(),
-                   lambda c: c(theta, params, sigs, idx))
+        run = jax.jit(lambda th: tangent.run(stepper, params, rows, idx, th, shared_delays=True, param_fn=set_gains))
+        r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
     elif kind == "jacfwd":
-        r = _timed(lambda: sensitivity._batch_jacfwd.lower(loop, free, theta, params, sigs, idx).compile(),
-                   lambda c: c(theta, params, sigs, idx))
+        run = jax.jit(lambda th: GRADIENTS["jacfwd"](stepper, params, rows, idx, th, True, free))
+        r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
     elif kind == "grad":
         f = jax.jit(jax.grad(cost))
         r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
@@ -157,7 +163,7 @@ def tuning(a) -> dict:
     from fjtune.tune.baseline import random_search
     from fjtune.tune.evaluation import heldout_runs
 
-    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
+    cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     conf = dataclasses.replace(cfg.tune, steps=a.steps, patience=a.steps + 1)  # time every step
     t0 = time.perf_counter()
@@ -237,7 +243,7 @@ def tradeoff(a) -> dict:
     from fjtune.tune import tune
     from fjtune.tune.evaluation import heldout_runs
 
-    cfg, robot, kind, base, settings, loop, train = _problem(a.train, a.t_end, _gradient(a))
+    cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     rows = []
     for w in a.weights:
@@ -321,7 +327,7 @@ def main() -> None:
         print(f"\ngradient w.r.t. the six gains, {a.batch} Monte-Carlo members, {a.t_end:g} s "
               f"(targets: time <= 3x, memory <= 2x the forward run)\n{HEADER}", flush=True)
         fwd = _child(["--one", "forward", str(a.batch), str(a.t_end)])
-        print(_row("forward run (run_batch)", fwd), flush=True)
+        print(_row("forward run", fwd), flush=True)
         sen = _child(["--one", "sensitivity", str(a.batch), str(a.t_end)])
         print(_row("forward sensitivities", sen, fwd), flush=True)
         jac = _child(["--one", "jacfwd", str(a.batch), str(a.t_end)])
@@ -332,8 +338,8 @@ def main() -> None:
         nb, nt = str(a.naive_batch), str(a.naive_t_end)
         print(f"\nnaive autodiff through the forward scan, {nb} members, {nt} s\n{HEADER}", flush=True)
         rows = {}
-        for k, label in (("forward", "forward run (run_batch)"), ("sensitivity", "forward sensitivities"),
-                         ("jacfwd", "jax.jacfwd of the scan"), ("grad", "jax.grad(run_batch), reverse")):
+        for k, label in (("forward", "forward run"), ("sensitivity", "forward sensitivities"),
+                         ("jacfwd", "jax.jacfwd of the scan"), ("grad", "jax.grad of the forward run, reverse")):
             rows[k] = _child(["--one", k, nb, nt])
             print(_row(label, rows[k], None if k == "forward" else rows["forward"]), flush=True)
         results["naive"] = rows

@@ -39,6 +39,13 @@ from .problem import SimParams, SimSettings, StepControl, batch_size, padded_chu
 from .step import Stepper
 
 _BYTES = 8
+# Members per CPU device and compiled call. XLA:CPU runs the step as ~130 kernels over (rows, B)
+# arrays; while their working set stays in the core's L2 cache a member-step costs least:
+# measured on one core of the 2-core box, 1.45e6 traj-steps/s at 128-256 members against 0.9e6
+# at 1024 and 0.76e6 at 2048. Larger batches run as several calls of this size (dispatched
+# together, so the host prepares the next while the devices compute). Accelerators take whole
+# chunks: their cost per kernel is launch, not cache.
+CPU_TILE = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +117,8 @@ class Engine:
         keys = _delay_keys(params, st.settings.dt)
         order = np.lexsort(keys.T[::-1])
         size = self.chunk_size or chunk_size_for(self.robot, st.settings, save, self.memory_budget_mb)
+        if jax.default_backend() == "cpu":
+            size = min(size, CPU_TILE * jax.device_count())
         # a batch smaller than a chunk is padded to a power of two: the groups by step and the
         # verification's re-runs come in many sizes, and each size would compile its own program
         size = shard.round_to_devices(min(size, 1 << (B - 1).bit_length()))
@@ -129,15 +138,17 @@ class Engine:
             from tqdm.auto import tqdm
 
             chunks = tqdm(chunks, unit="chunk", desc=f"simulate {batch_size(params)} (dt={dt:.3g})")
-        pieces = []
+        launched = []  # every chunk dispatched before any result is fetched (JAX runs them in order)
         for m, chunk, shared in chunks:
             rows, idx = _reference_rows(chunk)
             placed, rows = shard.place(chunk, rows)
             if idx is not None:
                 idx = shard.place(idx)[0]
-            out = shard.fetch(forward.run(st, placed, rows, idx, shared_delays=shared,
-                                          save_stride=stride, jac_points=jac_points))
-            met, traj, jac = out
+            launched.append((m, forward.run(st, placed, rows, idx, shared_delays=shared,
+                                            save_stride=stride, jac_points=jac_points)))
+        pieces = []
+        for m, out in launched:
+            met, traj, jac = shard.fetch(out)
             pieces.append((jax.tree.map(lambda a: np.asarray(a)[:m], met),
                            None if traj is None else jax.tree.map(lambda a: np.asarray(a)[:m], traj),
                            None if jac is None else np.asarray(jac)[:, :m]))
