@@ -96,6 +96,33 @@ def torque_limit_of(c: Config) -> Float[np.ndarray, " n"]:
     return np.full(n, np.inf) if v is None else per_joint("plant.torque_limit", v, n)
 
 
+PLANT_NUMBERS = ("pert_amp", "pert_freq", "pert_phase", "dist_coef")  # plant.* keys: the example's when null
+
+
+def plant_numbers(c: Config) -> dict[str, Float[np.ndarray, " k"]]:
+    """The ``plant.pert_amp`` ... ``plant.dist_coef`` keys that are set, each checked: one
+    finite number per physical parameter (the robot's ``param_names``) or per coefficient."""
+    robot = ROBOTS[c.plant.robot]
+    out = {}
+    for name in PLANT_NUMBERS:
+        v = getattr(c.plant, name)
+        if v is None:
+            continue
+        size = len(getattr(robot, name))
+        what = f"{size} numbers, one per parameter {' '.join(robot.plant.param_names)}" if name != "dist_coef" \
+            else f"{size} disturbance coefficients"
+        if isinstance(v, (ListConfig, DictConfig)):
+            v = OmegaConf.to_container(v)
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != (size,) or not np.all(np.isfinite(arr)):
+            raise FjtuneError(f"plant.{name}", v, f"must be a list of {what} (null: the example's)")
+        out[name] = arr
+    return out
+
+
 def params_from(c: Config) -> SimParams:
     """One member's parameters: the configured plant, or its draw ``montecarlo.draw`` (drawn
     exactly as a sweep's sample with that draw, from ``seed`` and the ``montecarlo`` ranges)."""
@@ -103,12 +130,13 @@ def params_from(c: Config) -> SimParams:
     n = robot.n
     j = lambda key, v: jnp.asarray(per_joint(key, v, n))
     u = c.uncertainty
+    plant = robot.plant_params(
+        tau=(c.plant.tau1, c.plant.tau2),
+        scales=(u.perturbation_scale, u.delayed_term_scale, u.disturbance_scale),
+        torque_limit=torque_limit_of(c),
+    )
     params = SimParams(
-        plant=robot.plant_params(
-            tau=(c.plant.tau1, c.plant.tau2),
-            scales=(u.perturbation_scale, u.delayed_term_scale, u.disturbance_scale),
-            torque_limit=torque_limit_of(c),
-        ),
+        plant=plant.replace(**{k: jnp.asarray(v) for k, v in plant_numbers(c).items()}),
         gains=jnp.asarray(gains_of(c)),
         x0=jnp.concatenate([j(f"init.{k}", getattr(c.init, k)) for k in ("q1", "q1d", "q2", "q2d")]),
         eta0=jnp.concatenate([j("init.eta10", c.init.eta10), j("init.eta20", c.init.eta20)]),

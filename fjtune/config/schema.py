@@ -37,6 +37,14 @@ class PlantConfig:
     tau2: float = 2.0
     # |u_i| that reaches joint i saturates here: a number, one per joint, or null (no limit)
     torque_limit: Any = None
+    # The plant's own numbers, one per physical parameter (the robot's param_names order) or per
+    # disturbance coefficient; null: the example's. Every number of a plant is a key, so any
+    # plant (a worst case found by `python -m fjtune worst`, a sweep's drawn row) replays with
+    # `simulate` from overrides alone.
+    pert_amp: Any = None  # theta_j(t) = theta0_j + s * pert_amp_j * sin(pert_freq_j t + pert_phase_j)
+    pert_freq: Any = None
+    pert_phase: Any = None
+    dist_coef: Any = None  # the coefficients of d1, d2 (robot-specific layout)
 
 
 @dataclasses.dataclass
@@ -147,6 +155,26 @@ class SweepConfig:
     fresh: bool = False  # recompute every chunk even if the store has it
     figures: bool = True
     distributed: bool = False  # jax.distributed.initialize() first (multi-host, e.g. SLURM)
+    # -- what the Monte-Carlo figures guarantee (fjtune.study.statements) ----------------------
+    # The confidence of every interval and bound in summary.csv, sweep.json and the figures
+    # (Clopper-Pearson intervals on the failure probability, order-statistic bounds on the p95).
+    # This is the key; there is no `study` section (fjtune.study.confidence's `study.*` names
+    # are its functions' arguments).
+    confidence: float = 0.95
+    # The failure probability "all bounded" is tested against: the figures mark points whose
+    # Clopper-Pearson upper end is above it, summary.csv's `decision` says below/above/undecided,
+    # and sequential stopping decides against it.
+    failure_level: float = 0.05
+    # -- planned sample sizes and sequential stopping (fjtune.study.sequential) ---------------
+    # [eps, delta]: print the number of draws that certifies "failure probability <= eps with
+    # confidence 1 - delta" when none fails, N = ceil(ln delta / ln(1 - eps)); null: no plan.
+    plan: list[float] | None = None
+    use_plan: bool = False  # draw the plan's N per point (sweep.seeds is then ignored)
+    # 0: every point gets sweep.seeds draws. L >= 1: the draws come in L looks of
+    # ceil(seeds / L) per point, and a point stops at the first look where the failure
+    # probability is decided below or above sweep.failure_level at sweep.confidence
+    # (Bonferroni-corrected over the L planned looks).
+    stop_looks: int = 0
 
 
 # ---- python -m fjtune check (Theorem 3.1, shared/spec/theorem31.md) ---------------------------

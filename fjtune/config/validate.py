@@ -16,7 +16,7 @@ from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import ROBOTS
 from ..sim.problem import GAIN_NAMES, _ratio
-from .numerics import auto_step, delay_bounds, gains_of, per_joint, settings_from
+from .numerics import auto_step, delay_bounds, gains_of, per_joint, plant_numbers, settings_from
 from .schema import Config
 
 SWITCHING = ("corrected", "blind")
@@ -97,6 +97,7 @@ def validate(cfg) -> Config:
         raise FjtuneError("gains.scale", c.gains.scale, "makes a gain overflow: gains times scale must be finite")
     for k in ("tau1", "tau2"):
         _nonnegative(f"plant.{k}", getattr(c.plant, k))
+    plant_numbers(c)
     for k in ("perturbation_scale", "delayed_term_scale", "disturbance_scale"):
         _nonnegative(f"uncertainty.{k}", getattr(c.uncertainty, k))
     for k in ("q1", "q1d", "q2", "q2d", "eta10", "eta20"):
