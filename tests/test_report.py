@@ -19,6 +19,7 @@ from fjtune.config import jobs
 from fjtune.report import curated as report
 from fjtune.report import theory_figures
 from fjtune.sim.problem import GAIN_NAMES
+from fjtune.study.confidence import clopper_pearson
 from fjtune.study.theory_columns import theory_columns, with_theory
 from fjtune.theory import CONSTANT_NAMES, bounds_from_config, certify
 
@@ -50,10 +51,14 @@ def test_regression_pin_theory_columns_match_certify(cfg):
     assert [r["certified"] for r in rows] == got["certified"].tolist()
 
 
-def _band(x, failures):
+def _band(x, failures, unresolved=None):
+    """A band as fjtune.study.tables.bands makes it, from its counts (8 samples per value)."""
     med = 1e-2 * x ** -1.0
-    return {"x": x, "median": med, "p5": med / 2, "p95": med * 2, "max": med * 3,
-            "failures": np.asarray(failures), "count": np.full(len(x), 8)}
+    failures = np.asarray(failures)
+    unresolved = np.zeros(len(x), int) if unresolved is None else np.asarray(unresolved)
+    lo, hi = clopper_pearson(failures, 8 - unresolved, 0.95)
+    return {"x": x, "median": med, "p5": med / 2, "p95": med * 2, "max": med * 3, "failures": failures,
+            "unresolved": unresolved, "count": np.full(len(x), 8), "failure_lo": lo, "failure_hi": hi}
 
 
 def test_bound_and_theory_artists():
@@ -62,7 +67,7 @@ def test_bound_and_theory_artists():
                         "mu": np.array([np.nan, np.nan, 1e3, 1e2, np.nan])},
               "printed": {"certified": np.zeros(5, bool), "min_ratio": np.full(5, 1e-3), "mu": np.full(5, np.nan)}}
     fig = theory_figures.bound_and_theory(_band(x, [0, 0, 0, 2, 8]), theory, "gains.scale")
-    ax, axr = fig.axes
+    ax, axr, axf = fig.axes
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert "theory mu (tight deltas)" in labels
     assert "nothing certified in range (printed deltas)" in labels

@@ -166,14 +166,20 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
                               "min_ratio": {m: float(np.max(th["min_ratio"])) for m, th in theory[name].items()}}
     cfg, grid, results = studies["map"]
     shape = tuple(len(v) for v in grid.values)
-    rows = point_rows(grid, results)
-    ok = 1.0 - np.array([r["failure_rate"] for r in rows]).reshape(shape)
+    sw = cfg.sweep
+    rows = point_rows(grid, results, sw.confidence, sw.failure_level)
+    grab = lambda name: np.array([r[name] for r in rows], float).reshape(shape)
+    ok = 1.0 - grab("failure_rate")
     cert = np.logical_or.reduce([th["certified"] for th in theory["map"].values()]).reshape(shape)
     mark = tuple(float(getattr(cfg0.gains, k.split(".")[1])) for k in (grid.keys[1], grid.keys[0]))
     fig = theory_figures.bounded_fraction_map(grid.values[1], grid.values[0], ok, cert, grid.keys[1], grid.keys[0],
-                                              title(f"bounded fraction ({grid.per_point} plants per point)"), mark)
+                                              title(f"bounded fraction ({grid.per_point} plants per point)"), mark,
+                                              failure_lo=grab("failure_lo"), failure_hi=grab("failure_hi"),
+                                              unresolved=grab("unresolved"), level=sw.failure_level,
+                                              confidence=sw.confidence)
     save_figure(fig, figdir / f"{example}_map.png", dpi=DPI)
-    facts["map"] = {"ok_min": float(ok.min()), "ok_max": float(ok.max()), "certified": int(cert.sum()), "points": ok.size}
+    facts["map"] = {"ok_min": float(ok.min()), "ok_max": float(ok.max()), "certified": int(cert.sum()), "points": ok.size,
+                    "not_significant": int((grab("failure_hi") > sw.failure_level).sum())}
     cfg, grid, results = studies["montecarlo"]
     good = Status.is_ok(results["status"])
     fig = sweep_figures.measure_histograms({m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")},

@@ -15,6 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from jaxtyping import Bool, Float  # noqa: E402
 
+from .sweep_figures import failure_rate_panel, mark_cells  # noqa: E402
+
 THEORY_COLORS = ("tab:green", "tab:purple", "tab:brown")
 
 
@@ -30,17 +32,20 @@ def _spans(x: Float[np.ndarray, " X"], mask: Bool[np.ndarray, " X"]) -> list[tup
     return runs
 
 
-def bound_and_theory(band: dict, theory: dict[str, dict], key: str, title: str = ""):
+def bound_and_theory(band: dict, theory: dict[str, dict], key: str, title: str = "", confidence: float = 0.95,
+                     level: float | None = 0.05):
     """Measured ultimate bound against one axis beside the theorem's mu, on log axes.
 
-    ``band``: :func:`fjtune.study.tables.bands` (x, median, p5, p95, max, failures, count);
-    ``theory``: per delta mode, ``certified``, ``min_ratio`` and ``mu`` at ``band["x"]``. Top:
-    the p5-p95 band, median and max over the bounded samples, a cross at the top edge (with
-    failed/total) wherever samples diverge, mu where certified and the certified range shaded.
-    Bottom: each mode's smallest ratio against the threshold 1.
+    ``band``: :func:`fjtune.study.tables.bands` (x, median, p5, p95, max, failures, unresolved,
+    count, failure_lo, failure_hi); ``theory``: per delta mode, ``certified``, ``min_ratio`` and
+    ``mu`` at ``band["x"]``. Top: the p5-p95 band, median and max over the bounded samples, a
+    cross at the top edge (with failed/total) wherever samples diverge, mu where certified and
+    the certified range shaded. Middle: each mode's smallest ratio against the threshold 1.
+    Bottom: the failure rate with its Clopper-Pearson interval at ``confidence``, unresolved
+    samples in a marker of their own (:func:`fjtune.report.sweep_figures.failure_rate_panel`).
     """
     x = band["x"]
-    fig, (ax, axr) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True, height_ratios=(3, 2))
+    fig, (ax, axr, axf) = plt.subplots(3, 1, figsize=(6.5, 7.5), sharex=True, height_ratios=(3, 2, 1.3))
     ax.fill_between(x, band["p5"], band["p95"], alpha=0.25, label="measured p5-p95")
     ax.plot(x, band["median"], "o-", lw=1.5, label="measured median")
     ax.plot(x, band["max"], "v", ms=5, label="measured max")
@@ -74,9 +79,10 @@ def bound_and_theory(band: dict, theory: dict[str, dict], key: str, title: str =
     axr.set_ylabel("theorem's smallest ratio")
     axr.grid(alpha=0.3, which="both")
     axr.legend(fontsize=7)
-    axr.set_xscale("log")
-    axr.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    axr.set_xlabel(key)
+    failure_rate_panel(axf, band, confidence, level)
+    axf.set_xscale("log")
+    axf.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    axf.set_xlabel(key)
     fig.suptitle(title + ("" if not none_certified else "\n(no certified gains in range)"), fontsize=10)
     fig.tight_layout()
     return fig
@@ -93,14 +99,26 @@ def _edges(v: Float[np.ndarray, " X"]) -> np.ndarray:
 
 def bounded_fraction_map(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"],
                          ok_fraction: Float[np.ndarray, "Y X"], certified: Bool[np.ndarray, "Y X"],
-                         xkey: str, ykey: str, title: str = "", mark: tuple[float, float] | None = None):
+                         xkey: str, ykey: str, title: str = "", mark: tuple[float, float] | None = None, *,
+                         failure_lo: Float[np.ndarray, "Y X"] | None = None,
+                         failure_hi: Float[np.ndarray, "Y X"] | None = None,
+                         unresolved: Float[np.ndarray, "Y X"] | None = None, level: float = 0.05,
+                         confidence: float = 0.95):
     """Fraction of samples that stay bounded over two log axes, the certified region outlined
-    (or a note when it is empty in range); ``mark``: a point to star (the paper's gains)."""
+    (or a note when it is empty in range); ``mark``: a point to star (the paper's gains). With
+    the failure probability's Clopper-Pearson interval (``failure_lo``, ``failure_hi`` at
+    ``confidence``) each cell also shows the interval on its bounded fraction, and the cells
+    where "all bounded" is not significant at ``level`` are outlined; cells with unresolved
+    samples get a marker of their own (:func:`fjtune.report.sweep_figures.mark_cells`)."""
     fig, ax = plt.subplots(figsize=(6.5, 5))
     mesh = ax.pcolormesh(_edges(x), _edges(y), ok_fraction, vmin=0, vmax=1, cmap="RdYlGn")
     fig.colorbar(mesh, ax=ax, label="fraction of samples bounded (status ok)")
     for (j, i), f in np.ndenumerate(ok_fraction):
-        ax.text(x[i], y[j], f"{f:.2f}", ha="center", va="center", fontsize=7)
+        text = f"{f:.2f}"
+        if failure_lo is not None and failure_hi is not None:
+            text += f"\n[{1 - failure_hi[j, i]:.2f}, {1 - failure_lo[j, i]:.2f}]"
+        ax.text(x[i], y[j], text, ha="center", va="center", fontsize=6 if failure_lo is not None else 7)
+    notes = mark_cells(ax, failure_hi, unresolved, level, edges=(_edges(x), _edges(y)))
     cert = np.asarray(certified, bool)
     if cert.all():
         note = "every point certified"
@@ -120,6 +138,9 @@ def bounded_fraction_map(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"],
     ax.set_ylabel(ykey)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="upper left")
-    ax.set_title(f"{title}\n({note})", fontsize=10)
+    if failure_lo is not None:
+        note += f"; [ ]: {100 * confidence:g} % interval"
+    note = "; ".join([note, *notes])
+    ax.set_title(f"{title}\n({note})", fontsize=9)
     fig.tight_layout()
     return fig

@@ -17,6 +17,7 @@ from jaxtyping import Float, Int
 from ..config.schema import AxisConfig, SweepConfig
 from ..errors import FjtuneError
 from .axes import KEYS
+from .statements import plan_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,17 +87,26 @@ def axis_values(where: str, axis: AxisConfig) -> np.ndarray:
     return vals
 
 
-def grid_from(sweep: SweepConfig) -> Grid:
-    """The grid of a spec, with its keys and sizes checked."""
+def seeds_of(sweep: SweepConfig) -> int:
+    """Draws per point: ``sweep.seeds``, or with ``sweep.use_plan`` the plan's N (``sweep.plan``)."""
+    plan = plan_of(sweep)
+    if plan is not None and plan["used"]:
+        return plan["draws"]
     if sweep.seeds < 0:
         raise FjtuneError("sweep.seeds", sweep.seeds, "must be >= 0 (0: Monte-Carlo off)")
+    return sweep.seeds
+
+
+def grid_from(sweep: SweepConfig) -> Grid:
+    """The grid of a spec, with its keys and sizes checked."""
+    seeds = seeds_of(sweep)
     keys = tuple(a.key for a in sweep.axes)
     for i, key in enumerate(keys):
         if key not in KEYS:
             raise FjtuneError(f"sweep.axes[{i}].key", key, f"must be one of {', '.join(KEYS)}")
         if key in keys[:i]:
             raise FjtuneError(f"sweep.axes[{i}].key", key, "appears twice: one axis per key")
-    if not keys and sweep.seeds == 0:
+    if not keys and seeds == 0:
         raise FjtuneError("sweep", sweep.name, "empty grid: add axes or set sweep.seeds > 0")
     values = tuple(axis_values(f"sweep.axes[{i}]", a) for i, a in enumerate(sweep.axes))
-    return Grid(keys=keys, values=values, log=tuple(bool(a.log) for a in sweep.axes), seeds=sweep.seeds)
+    return Grid(keys=keys, values=values, log=tuple(bool(a.log) for a in sweep.axes), seeds=seeds)

@@ -24,10 +24,16 @@ _EXCLUDED = {("sweep", "store"), ("sweep", "fresh"), ("sweep", "figures"), ("swe
 
 
 def keyed_config(cfg: Config) -> dict:
-    """The resolved config without output paths and display options."""
+    """The resolved config without output paths and display options (and without the keys of
+    the confidence statements where they do not change which samples are computed)."""
     d = dataclasses.asdict(cfg)
     for section, key in _EXCLUDED:
         d[section].pop(key)
+    if not cfg.sweep.stop_looks:  # then the statements' keys change the tables, not the samples run
+        for key in ("confidence", "failure_level"):
+            d["sweep"].pop(key)
+    if not cfg.sweep.use_plan:  # a plan only printed
+        d["sweep"].pop("plan")
     return d
 
 

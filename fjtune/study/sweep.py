@@ -29,6 +29,7 @@ from ..sim.simulate import chunk_size_for, simulate
 from .axes import with_value
 from .grid import Grid, grid_from
 from .samples import sample_params, tau_bound
+from .statements import check as check_statements
 from .store import ChunkStore, chunk_ranges, config_hash
 from .timing import measured
 
@@ -39,6 +40,7 @@ RESULT_NAMES = (*METRIC_NAMES, "status", "t_final", "saturated_fraction", "peak_
 
 def plan(cfg: Config) -> Grid:
     """The sweep's grid, with every axis value range-checked as the config key it sets."""
+    check_statements(cfg.sweep)
     grid = grid_from(cfg.sweep)
     for i, (key, values) in enumerate(zip(grid.keys, grid.values)):
         for v in values:
@@ -104,14 +106,19 @@ def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
     # The short last chunk is filled with samples from the start (not copies of one): every chunk
     # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
     ids = np.arange(r.start, r.start + job.chunk_size) % job.grid.n_samples
+    return {name: a[: len(r)] for name, a in compute_samples(cfg, job, ids, timings).items()}
+
+
+def compute_samples(cfg: Config, job: Prepared, ids: np.ndarray, timings: dict) -> dict:
+    """The samples ``ids`` (any of the sweep's, in any order): the gains simulated, the numbers
+    drawn (delays included) and the engine's measures, one row per id."""
     with measured(timings, "draw_s"):
         params = sample_params(job.base, job.grid, cfg.montecarlo, cfg.seed, ids, cfg.gains.scale)
     with measured(timings, "engine_s", "engine_compile_s"):
         res = simulate(job.robot, params, controller=job.controller, settings=job.settings, step=job.step,
                        chunk_size=job.chunk_size, dtype=jnp.dtype(cfg.sim.precision))
-    got = {"gains": np.asarray(params.gains), **drawn_numbers(job.base, params),
-           **{m: res.metrics[m] for m in RESULT_NAMES}}
-    return {name: a[: len(r)] for name, a in got.items()}
+    return {"gains": np.asarray(params.gains), **drawn_numbers(job.base, params),
+            **{m: res.metrics[m] for m in RESULT_NAMES}}
 
 
 def compute(cfg: Config, job: Prepared, timings: dict, primary: bool) -> tuple[dict, list[int], list[int]]:

@@ -1,7 +1,8 @@
 """The sweep's tables: one row per sample, one per grid point, and per-axis bands for figures.
 
 Statistics are over the members that finished (status ok); failures are counted beside them,
-never averaged in (their measures are inf).
+never averaged in (their measures are inf). Beside every estimate stands what it guarantees at
+``sweep.confidence`` (:mod:`.statements`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import DRAWN
 from ..sim.problem import GAIN_NAMES
 from ..sim.status import Status
+from .confidence import clopper_pearson
 from .grid import Grid
+from .statements import statements
 
 
 def csv_text(rows: list[dict]) -> str:
@@ -40,7 +43,7 @@ def sample_rows(grid: Grid, results: dict) -> list[dict]:
     ``results``: per-sample ``gains`` (N, 6), ``tau`` (N, 2), the :data:`DRAWN_COLUMNS` arrays
     of :func:`fjtune.sim.montecarlo.drawn_numbers` (N, k) and the engine's metrics.
     """
-    ids = np.arange(len(results["status"]))
+    ids = sample_ids(results)
     at = grid.points[grid.point_of(ids)]
     others = [(a, k) for a, k in enumerate(grid.keys) if not k.startswith("gains.k") and k not in
               ("plant.tau1", "plant.tau2")]
@@ -49,8 +52,8 @@ def sample_rows(grid: Grid, results: dict) -> list[dict]:
              for j in range(results[name].shape[1])]
     labels = Status.labels(results["status"])
     rows = []
-    for i in ids:
-        r = {"sample": int(i), "point": int(grid.point_of(i))}
+    for i, sample in enumerate(ids):
+        r = {"sample": int(sample), "point": int(grid.point_of(sample))}
         r |= {g: float(results["gains"][i, j]) for j, g in enumerate(GAIN_NAMES)}
         r |= {"tau1": float(results["tau"][i, 0]), "tau2": float(results["tau"][i, 1])}
         r |= {k: float(at[i, a]) for a, k in others}
@@ -66,21 +69,36 @@ def sample_rows(grid: Grid, results: dict) -> list[dict]:
     return rows
 
 
-def point_rows(grid: Grid, results: dict) -> list[dict]:
-    """summary.csv: each grid point's axis values and :func:`summarize` of its samples."""
+def sample_ids(results: dict) -> Int[np.ndarray, " N"]:
+    """The sweep's sample id of each row of ``results``: all of them in order, or the subset a
+    sequential sweep computed (its ``sample`` array)."""
+    return np.asarray(results["sample"]) if "sample" in results else np.arange(len(results["status"]))
+
+
+def point_rows(grid: Grid, results: dict, confidence: float = 0.95, level: float = 0.05,
+               looks: int = 1) -> list[dict]:
+    """summary.csv: each grid point's axis values, :func:`summarize` of its samples (``count``:
+    the draws it used) and the confidence statements beside them (:func:`statements`: the
+    Clopper-Pearson interval on the failure probability, the p95 upper bounds, the decision
+    against ``level``, Bonferroni-corrected over ``looks`` planned looks)."""
     points = grid.points
-    S = grid.per_point
     keys = [m for m in (*METRIC_NAMES, "status", *NUMERICS) if m in results]
-    return [{"point": p, **{k: float(points[p, a]) for a, k in enumerate(grid.keys)},
-             **summarize({m: results[m][p * S:(p + 1) * S] for m in keys})}
-            for p in range(grid.n_points)]
+    of = grid.point_of(sample_ids(results))
+    rows = []
+    for p in range(grid.n_points):
+        mine = {m: results[m][of == p] for m in keys}
+        rows.append({"point": p, **{k: float(points[p, a]) for a, k in enumerate(grid.keys)}, **summarize(mine),
+                     **statements(mine, confidence, level, looks)})
+    return rows
 
 
 def bands(values: Float[np.ndarray, " N"], measure: Float[np.ndarray, " N"],
-          status: Int[np.ndarray, " N"]) -> dict[str, np.ndarray]:
+          status: Int[np.ndarray, " N"], confidence: float = 0.95) -> dict[str, np.ndarray]:
     """Per distinct value of one axis (pooling the other axes and the draws): median, p5, p95
     and max of ``measure`` over the ok samples, the counts of physical failures (diverged or
-    non-finite, verified where verification ran), of unresolved samples and of all samples."""
+    non-finite, verified where verification ran), of unresolved samples and of all samples,
+    and the Clopper-Pearson interval (``failure_lo``, ``failure_hi``) on the failure
+    probability at ``confidence``, over the resolved samples (as :func:`statements`)."""
     xs = np.unique(values)
     out = {k: np.full(len(xs), np.nan) for k in ("median", "p5", "p95", "max")}
     out |= {"x": xs, "failures": np.zeros(len(xs), int), "unresolved": np.zeros(len(xs), int),
@@ -94,4 +112,6 @@ def bands(values: Float[np.ndarray, " N"], measure: Float[np.ndarray, " N"],
         if ok.size:
             out["median"][j], out["max"][j] = np.median(ok), ok.max()
             out["p5"][j], out["p95"][j] = np.percentile(ok, [5, 95])
+    out["failure_lo"], out["failure_hi"] = (np.asarray(a, float) for a in clopper_pearson(
+        out["failures"], out["count"] - out["unresolved"], confidence))
     return out
