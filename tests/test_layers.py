@@ -1,10 +1,10 @@
 """Imports run one way: no module of fjtune imports a layer above its own.
 
 Layers, lowest first: errors, io (and runtime, provenance) -> model -> control -> sim -> config
--> (theory, study, tune) -> report -> verbs -> cli. Inside the (theory, study, tune) layer study
-and tune may use theory (a sweep's summary gets Theorem 3.1's columns, tune.json the check of
-each tuned design), theory uses neither; study and tune share the
-Monte-Carlo draws through sim. The package root (fjtune/__init__.py, the public entry) stands at
+-> (theory, study, tune, worst) -> report -> verbs -> cli. Inside the (theory, study, tune,
+worst) layer study and tune may use theory (a sweep's summary gets Theorem 3.1's columns,
+tune.json the check of each tuned design), theory uses none of them; tune may use worst (its
+adversary), worst uses none of them; study and tune share the Monte-Carlo draws through sim. The package root (fjtune/__init__.py, the public entry) stands at
 the config layer. Every import counts: at module level, inside functions, under TYPE_CHECKING.
 """
 
@@ -20,10 +20,11 @@ PACKAGE = Path(__file__).resolve().parent.parent / "fjtune"
 LAYERS = {
     "errors": 0, "io": 0, "runtime": 0, "provenance": 0,
     "model": 1, "control": 2, "sim": 3, "config": 4, "": 4,  # "": the package root
-    "theory": 5, "study": 5, "tune": 5, "report": 6, "verbs": 7, "cli": 8, "__main__": 8,
+    "theory": 5, "study": 5, "tune": 5, "worst": 5, "report": 6, "verbs": 7, "cli": 8, "__main__": 8,
 }
 # Same-layer packages that may not import each other: (importer, imported).
-PEERS_APART = {("theory", "study"), ("theory", "tune"), ("tune", "study"), ("study", "tune")}
+PEERS_APART = {("theory", "study"), ("theory", "tune"), ("tune", "study"), ("study", "tune"), ("theory", "worst"),
+               ("worst", "study"), ("study", "worst"), ("worst", "tune"), ("worst", "theory")}
 
 
 def part(module: str) -> str:

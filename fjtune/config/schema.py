@@ -3,7 +3,7 @@
 Hydra composes the YAML of ``conf/`` (and the sweep specs of ``sweeps/``) against
 :class:`Config`, so an unknown key or a value of the wrong type fails before anything runs;
 :func:`fjtune.config.validate` then checks every value's range. Every verb reads the same
-schema; a verb uses its own sections (``sweep``, ``check``, ``tune``) and leaves the others be.
+schema; a verb uses its own sections (``sweep``, ``check``, ``tune``, ``worst``) and leaves the others be.
 
 This module imports no other part of fjtune: every layer above may read the schema.
 """
@@ -279,6 +279,28 @@ class TuneConfig:
     random_search: bool = False  # also a random-search baseline at the same budget (front and report)
 
 
+# ---- python -m fjtune worst -------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class WorstConfig:
+    """The worst case over the uncertainty set: the ``montecarlo.*`` ranges as a box (amplitude
+    and frequency factors and phases of the perturbations, disturbance factors, the initial
+    offset, the delays where montecarlo.tau1/tau2 are set), searched by projected gradient
+    ascent from the worst Monte-Carlo draws of a first batch (:mod:`fjtune.worst`)."""
+
+    measure: str = "ultimate_bound"  # maximised: ultimate_bound | rms_error | peak_torque
+    budget: int = 1000  # compute, in forward runs of one member (Monte-Carlo draws' worth)
+    first_batch: int = 256  # Monte-Carlo draws 0 .. first_batch-1 seed the starts (part of the budget)
+    starts: int = 4  # the worst draws the ascent starts from
+    directions: int = 8  # random directions per start and iteration
+    step: float = 0.25  # initial step: the largest coordinate change, in box units (the box is [0, 1]^d)
+    fd_step: float = 1e-4  # forward-difference step, box units (gradient=fd)
+    power: int = 16  # p of the p-norm of |e| over the settle window (the ultimate bound's smooth stand-in)
+    gradient: str = "fd"  # "fd": forward differences along the directions; "jvp": one jax.jvp
+    compare: bool = True  # also the Monte-Carlo maximum of the same budget (draws 0 .. budget-1)
+
+
 # ---- the root ------------------------------------------------------------------------------------
 
 
@@ -296,4 +318,5 @@ class Config:
     sweep: SweepConfig = field(default_factory=SweepConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
     tune: TuneConfig = field(default_factory=TuneConfig)
+    worst: WorstConfig = field(default_factory=WorstConfig)
     seed: int = 0

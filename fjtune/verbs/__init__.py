@@ -1,4 +1,4 @@
-"""The five verbs' command-line code, above every library package: ``fjtune.verbs.VERB`` holds
+"""The verbs' command-line code, above every library package: ``fjtune.verbs.VERB`` holds
 ``validate(cfg)`` (the verb's own checks, run by the command line before any directory exists)
 and ``main(cfg, outdir)`` (compute with the library, write the files, print a summary).
 
@@ -11,5 +11,6 @@ VERBS = {
     "sweep": "grids of per-member keys x Monte-Carlo draws, thousands of closed loops, resumable",
     "check": "Theorem 3.1's conditions, margins and bound for the configured loop",
     "tune": "gradient-based gain tuning (optax) on Monte-Carlo draws, judged on held-out ones",
+    "worst": "the worst case over the Monte-Carlo ranges, searched, beside Monte-Carlo at the same budget",
     "report": "regenerate the curated results/ report (no +experiment)",
 }

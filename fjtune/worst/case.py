@@ -1,0 +1,180 @@
+"""The worst case of one configured closed loop, beside the Monte-Carlo maximum of the same budget
+(the library half of ``python -m fjtune worst``, and of ``tune.adversary``'s held-out check).
+
+1. A first batch of Monte-Carlo draws (ids 0 .. first_batch-1 of ``seed``: the sweep's and
+   tune's draws) is simulated with the configured step control and verification.
+2. Its worst ``starts`` draws that stayed bounded seed the ascent (:func:`.search.ascend`) in
+   the box of the ``montecarlo.*`` ranges (:mod:`fjtune.sim.uncertainty`), for the iterations
+   the budget leaves. (If a draw of the batch already fails, that failure is the worst case.)
+3. The ascent's best point per start, and every plant that failed on the way, are simulated
+   again as in 1.: the true measure (or a verified failure) picks the worst plant.
+4. With ``worst.compare``, draws first_batch .. budget-1 complete a Monte-Carlo batch of the
+   whole budget: its maximum is the figure the search is measured against.
+
+The worst plant replays with ``simulate`` from overrides alone (:func:`replay_overrides`): every
+number of it is a config key (``plant.pert_amp`` ..., ``init.q1``, ``plant.tau1``/``tau2``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Float
+
+from ..config import Config, delay_bounds, gains_of, step_control_from
+from ..errors import FjtuneError
+from ..sim.configured import Problem
+from ..sim.metrics import METRIC_NAMES
+from ..sim.montecarlo import draw
+from ..sim.problem import GAIN_NAMES, SimParams, SimSettings
+from ..sim.simulate import simulate
+from ..sim.status import Status
+from ..sim.uncertainty import box_from, check_valid
+from .measures import check_measure
+from .probe import GRADIENTS, Probe
+from .search import Ascent, ascend, check_budget, running_max, worst_draws, worst_of
+
+REPORTED = (*METRIC_NAMES, "status", "dt", "verified", "step_margin")  # of the worst plant's final run
+FAILED_CANDIDATES = 4  # plants that failed during the ascent, simulated again at most
+
+
+def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
+    """Every worst.* value, and the box: its ranges (``fjtune.config.validate`` checked lo <= hi)
+    and the model's validity over it; returns the ascent's iterations. FjtuneError on bad input."""
+    w = cfg.worst
+    check_measure(w.measure, f"{key}.measure")
+    if w.gradient not in GRADIENTS:
+        raise FjtuneError(f"{key}.gradient", w.gradient, f"must be one of {', '.join(GRADIENTS)}")
+    for name in ("step", "fd_step"):
+        v = getattr(w, name)
+        if not (isinstance(v, (int, float)) and 0 < v <= 1):
+            raise FjtuneError(f"{key}.{name}", v, "must be in (0, 1] (box units: the box is [0, 1]^d)")
+    if not (isinstance(w.power, int) and w.power >= 2):
+        raise FjtuneError(f"{key}.power", w.power, "must be an integer >= 2")
+    iterations = check_budget(w.budget, w.first_batch, w.starts, w.directions, key)
+    check_valid(problem.robot, problem.params, cfg.montecarlo)
+    if not box_from(problem.robot, problem.params, cfg.montecarlo).size:
+        raise FjtuneError("montecarlo", "ranges", "leave nothing uncertain: every range is a point (widen one)")
+    return iterations
+
+
+def search_settings(cfg: Config, problem: Problem) -> SimSettings:
+    """The problem's settings with a delay buffer that holds every delay of the box."""
+    if cfg.sim.tau_max is not None:
+        return problem.settings
+    return dataclasses.replace(problem.settings, tau_max=max(delay_bounds(cfg, drawn=True)))
+
+
+@dataclasses.dataclass(frozen=True)
+class WorstCase:
+    measure: str
+    coordinates: dict[str, float]  # the box's coordinates of the worst plant, by name (0 .. 1)
+    numbers: dict[str, float]  # their physical values (factors, offsets, delays)
+    params: SimParams  # the worst plant (one member)
+    metrics: dict  # its final run (REPORTED)
+    source: str  # "ascent", "failure during the ascent" or "Monte-Carlo draw I"
+    montecarlo: dict  # first batch's and the whole budget's maxima
+    ascent: Ascent | None
+    compute: dict  # members run, by part, against the budget
+    seconds: dict  # wall time of each part
+
+
+def _measures(res, i: int) -> dict:
+    m = {k: float(res.metrics[k][i]) for k in REPORTED if k != "status" and k in res.metrics}
+    m["verified"] = bool(res.metrics["verified"][i])
+    m["status"] = Status(int(res.metrics["status"][i])).label
+    return m
+
+
+def worst_case(cfg: Config, problem: Problem, *, gains: Float[np.ndarray, "6"] | None = None,
+               iterations: int | None = None, compare: bool | None = None, progress: bool = False) -> WorstCase:
+    """The worst case of ``problem`` over its config's box (module docstring); ``gains``: other
+    gains than the problem's (tune's designs); ``iterations``: fewer ascent steps than the budget's."""
+    w = cfg.worst
+    budget_iterations = validate(cfg, problem)
+    iterations = budget_iterations if iterations is None else iterations
+    compare = w.compare if compare is None else compare
+    robot, controller = problem.robot, problem.controller
+    base = problem.params if gains is None else problem.params.replace(gains=jnp.asarray(gains, problem.params.gains.dtype))
+    settings = search_settings(cfg, problem)
+    step = step_control_from(cfg, verify_default=True)
+    run = lambda batch: simulate(robot, batch, controller=controller, settings=settings, step=step,
+                                 memory_budget_mb=cfg.sim.memory_budget_mb, dtype=problem.dtype)
+    box = box_from(robot, base, cfg.montecarlo)
+    seconds, t0 = {}, time.perf_counter()
+    first = draw(base, cfg.montecarlo, cfg.seed, np.arange(w.first_batch))
+    res0 = run(first)
+    seconds["first_batch"] = time.perf_counter() - t0
+    true0, status0 = res0.metrics[w.measure], res0.metrics["status"]
+    ascent, source = None, None
+    compute = {"budget": w.budget, "first_batch": w.first_batch, "ascent": 0, "final": 0}
+    if Status.is_failure(status0).any():  # a draw fails already: that is the worst case
+        i = worst_of(true0, status0)
+        z = box.coordinates(base, jax.tree.map(lambda a: a[i : i + 1], first))
+        final, pick, source = res0, i, f"Monte-Carlo draw {i}"
+        params = jax.tree.map(lambda a: np.asarray(a[i]), first)
+    else:
+        starts = worst_draws(true0, status0, w.starts)
+        z0 = box.coordinates(base, jax.tree.map(lambda a: a[starts], first))
+        dt = float(np.min(res0.metrics["dt"][starts]))  # one step for every run of the search
+        probe = Probe(robot, controller, dataclasses.replace(settings, dt=dt), base, box, w.measure, w.power,
+                      cfg.sim.memory_budget_mb)
+        t0 = time.perf_counter()
+        ascent = ascend(probe, z0, iterations, directions=w.directions, step=w.step, fd_step=w.fd_step,
+                        gradient=w.gradient, seed=cfg.seed, progress=progress)
+        seconds["ascent"] = time.perf_counter() - t0
+        compute["ascent"] = probe.members_run + probe.jvp_members_run
+        compute["ascent_jvp_members"] = probe.jvp_members_run
+        points = ascent.candidates[: 2 * w.starts + FAILED_CANDIDATES]
+        t0 = time.perf_counter()
+        candidates = box.members(base, points)
+        final = run(candidates)
+        seconds["final"] = time.perf_counter() - t0
+        compute["final"] = len(points)
+        pick = worst_of(final.metrics[w.measure], final.metrics["status"])
+        climbed = len(ascent.best) + int(np.any(ascent.top != ascent.best, axis=1).sum())  # then the failures
+        source = "ascent" if pick < climbed else "failure during the ascent"
+        z = points[pick : pick + 1]
+        params = jax.tree.map(lambda a: np.asarray(a[pick]), candidates)
+    mc = {"first_batch": {"draws": w.first_batch, "max": _max(true0, status0), "failures": int(Status.is_failure(status0).sum()),
+                          "worst_draw": int(worst_of(true0, status0))}}
+    if compare:
+        t0 = time.perf_counter()
+        rest = run(draw(base, cfg.montecarlo, cfg.seed, np.arange(w.first_batch, w.budget))) \
+            if w.budget > w.first_batch else None
+        seconds["compare"] = time.perf_counter() - t0 + seconds["first_batch"]
+        true = np.concatenate([true0, rest.metrics[w.measure]]) if rest else true0
+        status = np.concatenate([status0, rest.metrics["status"]]) if rest else status0
+        mc["budget"] = {"draws": w.budget, "max": _max(true, status), "failures": int(Status.is_failure(status).sum()),
+                        "worst_draw": int(worst_of(true, status)), "running_max": running_max(true, status)}
+    return WorstCase(measure=w.measure, coordinates=dict(zip(box.names, map(float, z[0]))),
+                     numbers=box.describe(base, z[0]), params=params, metrics=_measures(final, pick), source=source,
+                     montecarlo=mc, ascent=ascent, compute=compute, seconds=seconds)
+
+
+def _max(true, status) -> float:
+    """The largest measure of the ok draws (inf if any failed)."""
+    if Status.is_failure(status).any():
+        return float("inf")
+    ok = Status.is_ok(status)
+    return float(np.max(np.asarray(true)[ok])) if ok.any() else float("nan")
+
+
+def replay_overrides(cfg: Config, params: SimParams) -> list[str]:
+    """The overrides with which ``simulate +experiment=NAME`` simulates ``params`` (one member of
+    the config's experiment): every perturbation number, the coefficients, q1(0), the delays,
+    and the gains where they are not the config's; the step control verifies as the search's
+    final runs did (``sim.verify=true``)."""
+    n = len(np.asarray(params.x0)) // 4
+    pl = params.plant
+    listed = lambda v: "[" + ",".join(repr(float(x)) for x in np.asarray(v).reshape(-1)) + "]"
+    out = [f"plant.{k}={listed(getattr(pl, k))}" for k in ("pert_amp", "pert_freq", "pert_phase", "dist_coef")]
+    out += [f"init.q1={listed(np.asarray(params.x0)[:n])}", f"plant.tau1={float(pl.tau[0])!r}",
+            f"plant.tau2={float(pl.tau[1])!r}"]
+    if not np.array_equal(np.asarray(params.gains, float), gains_of(cfg)):
+        out += [f"gains.{g}={float(v)!r}" for g, v in zip(GAIN_NAMES, np.asarray(params.gains))] + ["gains.scale=1"]
+    return out + ["sim.verify=true"]

@@ -1,0 +1,167 @@
+"""The worst case searched (``python -m fjtune worst``, fjtune.worst, fjtune.sim.uncertainty):
+the box against the Monte-Carlo draws it mirrors, the model's validity over it against closed
+forms, the directional derivatives by two methods and central differences, the search against a
+brute-force scan of a one-dimensional box, the record and its replay with ``simulate``, bad input.
+
+Every simulation is single_link over 0.5 s (a few small programs, reused through the cache).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fjtune
+from fjtune import FjtuneError
+from fjtune.cli import main
+from fjtune.sim.montecarlo import draw
+from fjtune.sim.uncertainty import box_from, check_valid
+from fjtune.worst import worst_case
+from fjtune.worst.probe import Probe
+from fjtune.worst.search import iterations_for
+
+SHORT = ("sim.t_end=0.5", "sim.progress=false")
+# one coordinate: the initial offset (every other range a point)
+ONE_D = ("montecarlo.amp_factor=[1,1]", "montecarlo.freq_factor=[1,1]", "montecarlo.phase_jitter=0",
+         "montecarlo.dist_factor=[1,1]", "montecarlo.init_offset=0.3")
+SMALL = ("worst.budget=60", "worst.first_batch=8", "worst.starts=2", "worst.directions=3")
+
+
+def problem(*overrides):
+    return fjtune.load("single_link", *SHORT, *overrides)
+
+
+def test_the_box_holds_every_monte_carlo_draw_at_its_coordinates():
+    p = fjtune.load("two_link", *SHORT)
+    mc, base = p.config.montecarlo, p.params
+    box = box_from(p.robot, base, mc)
+    # two_link: 8 perturbed parameters (amplitude, frequency, phase), 14 coefficients, 2 joints
+    assert box.size == 3 * 8 + 14 + 2 and len(set(box.names)) == box.size
+    draws = draw(base, mc, 3, np.arange(16))
+    z = box.coordinates(base, draws)
+    assert z.shape == (16, box.size) and np.all((z > 0) & (z < 1))  # uniform draws: strictly inside
+    again = box.members(base, jnp.asarray(z))
+    perturbed = np.asarray(base.plant.pert_amp) != 0
+    for leaf, mask in (("pert_amp", perturbed), ("pert_freq", perturbed), ("pert_phase", perturbed),
+                       ("dist_coef", slice(None)), ("tau", slice(None))):
+        np.testing.assert_allclose(np.asarray(getattr(again.plant, leaf))[:, mask],
+                                   np.asarray(getattr(draws.plant, leaf))[:, mask], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(again.x0), np.asarray(draws.x0), atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(again.gains), np.asarray(draws.gains))
+    # the corners are the ranges' ends
+    ends = box.members(base, jnp.asarray(np.stack([np.zeros(box.size), np.ones(box.size)])))
+    amp = np.asarray(base.plant.pert_amp)
+    np.testing.assert_allclose(np.asarray(ends.plant.pert_amp)[:, perturbed], np.outer(mc.amp_factor, amp[perturbed]))
+    np.testing.assert_allclose(np.asarray(ends.x0)[:, :2] - np.asarray(base.x0)[:2], [[-0.05] * 2, [0.05] * 2])
+    # a drawn delay is a coordinate of its own
+    tau_box = box_from(p.robot, base, dataclasses.replace(mc, tau2=[0.5, 3.0]))
+    assert tau_box.names[-1] == "tau2" and tau_box.size == box.size + 1
+
+
+def test_validity_over_the_box_matches_the_closed_form():
+    """single_link: J = theta_3 = 1 and M = theta_0 = 1, each perturbed by 0.2 sin: both stay
+    positive iff 1 - 0.2 X > 0 for the largest amplitude factor X, i.e. X < 5."""
+    p = problem()
+    mc = p.config.montecarlo
+    check_valid(p.robot, p.params, dataclasses.replace(mc, amp_factor=[0.5, 4.9]))
+    with pytest.raises(FjtuneError) as e:
+        check_valid(p.robot, p.params, dataclasses.replace(mc, amp_factor=[0.5, 5.1]))
+    assert e.value.key == "montecarlo.amp_factor" and "J1 = -0.02" in str(e.value)
+    check_valid(p.robot, p.params.replace(plant=p.params.plant.replace(scales=jnp.asarray([0.5, 1.0, 1.0]))),
+                dataclasses.replace(mc, amp_factor=[0.5, 9.9]))  # perturbation scale 1/2: X < 10
+
+
+@pytest.fixture(scope="module")
+def probe():
+    p = problem()
+    box = box_from(p.robot, p.params, p.config.montecarlo)
+    return Probe(p.robot, p.controller, p.settings, p.params, box, "ultimate_bound", power=16)
+
+
+def test_directional_derivatives_agree_by_jvp_forward_and_central_differences(probe):
+    rng = np.random.default_rng(1)
+    d = probe.box.size
+    z = rng.uniform(0.2, 0.8, (2, d))
+    v = rng.standard_normal((2, 3, d))
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    center, slopes = probe.jvp(z, v)
+    h = 1e-4
+    c0, moved = probe.differences(z, h * v)
+    fd = (moved.smooth - c0.smooth[:, None]) / h
+    plus = probe.values(np.concatenate([z[k] + 1e-5 * v[k] for k in range(2)])).smooth.reshape(2, 3)
+    minus = probe.values(np.concatenate([z[k] - 1e-5 * v[k] for k in range(2)])).smooth.reshape(2, 3)
+    central = (plus - minus) / 2e-5
+    np.testing.assert_allclose(center.smooth, c0.smooth, rtol=1e-12)  # the same runs, two programs
+    np.testing.assert_allclose(slopes, central, rtol=1e-5, atol=1e-9 * np.abs(central).max())
+    np.testing.assert_allclose(fd, central, rtol=2e-2, atol=1e-3 * np.abs(central).max())  # O(h) apart
+    # the stand-in is a p-norm mean of |e| over the window: below the maximum, within points^(1/p)
+    points = (probe.settings.n_steps // 2 + 1)
+    assert np.all(c0.smooth <= c0.true) and np.all(c0.smooth >= c0.true / points ** (1 / 16))
+
+
+def test_the_search_finds_the_brute_force_maximum_of_a_one_dimensional_box():
+    """The initial offset alone (31-point scan): the peak torque is largest at one end, with a
+    lower local maximum at the other; starts from the worst draws reach the global one."""
+    p = problem(*ONE_D, "worst.measure=peak_torque", "worst.budget=40", "worst.first_batch=8", "worst.starts=4",
+                "worst.directions=1")
+    box = box_from(p.robot, p.params, p.config.montecarlo)
+    assert box.names == ("init_offset[0]",)
+    scan = fjtune.simulate(p, box.members(p.params, jnp.linspace(0.0, 1.0, 31)[:, None]), step=p.step).metrics
+    wc = worst_case(p.config, p, compare=False)
+    assert wc.metrics["peak_torque"] >= np.max(scan["peak_torque"]) * (1 - 1e-6)
+    assert wc.metrics["peak_torque"] >= wc.montecarlo["first_batch"]["max"]
+    spent = sum(wc.compute[k] for k in ("first_batch", "ascent", "final"))
+    assert spent <= 40 and wc.compute["ascent"] == iterations_for(40, 8, 4, 1) * 4 * 2
+
+
+def test_the_verb_writes_the_worst_plant_and_it_replays(tmp_path, monkeypatch):
+    monkeypatch.setattr("sys.argv", ["fjtune"])
+    out = tmp_path / "run"
+    main(["worst", "+experiment=single_link", *SHORT, *SMALL, f"hydra.run.dir={out}"])
+    rec = json.loads((out / "worst.json").read_text())
+    assert (out / "worst_progress.png").stat().st_size > 0
+    worst = rec["worst"]["measures"]
+    mc = rec["montecarlo"]
+    assert mc["budget"]["draws"] == 60 and rec["ratio"] == pytest.approx(worst["ultimate_bound"] / mc["budget"]["max"])
+    assert worst["ultimate_bound"] >= mc["first_batch"]["max"]  # the starts are candidates themselves
+    assert sum(rec["compute"][k] for k in ("first_batch", "ascent", "final")) <= 60
+    best = [r["trial_true"] for r in rec["ascent"]["trace"]]
+    assert max(best) == pytest.approx(max(r["top_true"] for r in rec["ascent"]["trace"]))
+    overrides = rec["worst"]["replay"]["overrides"]
+    assert "sim.t_end=0.5" in overrides and any(o.startswith("plant.pert_amp=") for o in overrides)
+    again = fjtune.load("single_link", *overrides)
+    plant = rec["worst"]["plant"]
+    for k in ("pert_amp", "pert_freq", "pert_phase", "dist_coef", "tau"):
+        assert np.asarray(getattr(again.params.plant, k)).tolist() == plant[k]  # every digit
+    res = fjtune.simulate(again, again.batch(2 * jax.device_count()))
+    for k in ("ultimate_bound", "rms_error", "peak_torque"):
+        assert float(res.metrics[k][0]) == pytest.approx(worst[k], rel=1e-9), k
+
+
+BAD = {
+    "measure": (["worst.measure=max_error"], "worst.measure='max_error': must be one of ultimate_bound"),
+    "box upside down": (["montecarlo.amp_factor=[1.5,0.5]"], "montecarlo.amp_factor=[1.5, 0.5]: must be [lo, hi]"),
+    "inertia": (["montecarlo.amp_factor=[0.5,6]"], "montecarlo.amp_factor=[0.5, 6.0]: the box must keep"),
+    "budget": (["worst.budget=10"], "worst.budget=10: must be >="),
+    "starts": (["worst.starts=20", "worst.first_batch=8"], "worst.starts=20"),
+    "step": (["worst.step=2"], "worst.step=2"),
+    "gradient": (["worst.gradient=reverse"], "worst.gradient='reverse'"),
+    "nothing uncertain": (list(ONE_D[:-1]) + ["montecarlo.init_offset=0"], "montecarlo='ranges'"),
+    "draw": (["montecarlo.draw=3"], "montecarlo.draw=3"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys):
+    overrides, expected = BAD[case]
+    with pytest.raises(SystemExit) as exit_:
+        main(["worst", "+experiment=single_link", *SHORT, *SMALL, *overrides, f"hydra.run.dir={tmp_path / 'run'}"])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
+    assert list(tmp_path.iterdir()) == []
