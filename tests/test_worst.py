@@ -165,3 +165,42 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys)
     assert exit_.value.code == 2
     assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- robust tuning ---------------------------------------------------------------------------
+
+
+def test_robust_tuning_trains_against_the_worst_case_and_reports_it(tmp_path, monkeypatch):
+    """tune.adversary=true on two_link over 1 s (the tuning tests' program): each round's plant,
+    re-simulated here at that round's gains and step, has the measure the round reports, at least
+    that of every plant the round started from; the design comes from the last batch, and
+    tune.json gives the worst case searched against the start's and the tuned gains."""
+    monkeypatch.setattr("sys.argv", ["fjtune"])
+    out = tmp_path / "tune"
+    args = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false", "tune.steps=5", "tune.train_seeds=4",
+            "tune.heldout_seeds=4", "tune.adversary=true", "tune.adversary_every=2", "tune.adversary_iterations=1",
+            "worst.measure=rms_error", "worst.starts=2", "worst.directions=1", "worst.first_batch=4",
+            "worst.budget=16"]
+    main(["tune", *args, f"hydra.run.dir={out}"])
+    rec = json.loads((out / "tune.json").read_text())
+    rounds = rec["adversary"]
+    assert [r["round"] for r in rounds] == [0, 1]  # after evaluations 2 and 4
+    p = fjtune.load("two_link", "sim.t_end=1")
+    box = box_from(p.robot, p.params, p.config.montecarlo)
+    train = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(4))
+    settings = dataclasses.replace(p.settings, dt=rounds[0]["dt"])
+    for r in rounds:
+        gains = jnp.asarray(r["gains"])
+        worst = box.members(p.params.replace(gains=gains), jnp.asarray([r["point"]]))
+        batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train.replace(gains=jnp.broadcast_to(gains, (4, 6))),
+                             worst)
+        m = fjtune.simulate(p.robot, batch, settings=settings).metrics["rms_error"]  # one step, no verification
+        assert m[-1] == pytest.approx(r["value"], rel=1e-9) and r["value"] >= max(r["starts"])
+        train = jax.tree.map(lambda a, b: a.at[-1].set(b[0]), train, worst)
+    feasible = [i for i, f in enumerate(rec["training"]["feasible"]) if f]
+    assert rec["training"]["best_step"] is None or rec["training"]["best_step"] >= 4  # the last batch: from evaluation 4
+    assert feasible and rec["training"]["evaluations"] == 5  # no early stop
+    for label in ("initial",) + (("tuned",) if rec["tuned"] else ()):
+        w = rec["worst_case"][label]
+        assert w["measures"]["status"] in ("ok", "diverged", "non-finite")
+        assert w["measures"]["rms_error"] >= w["first_batch_max"] * (1 - 1e-9) or w["measures"]["status"] != "ok"

@@ -277,6 +277,14 @@ class TuneConfig:
     front_max: float = 4.0
     front_steps: int | None = None  # steps per point; None: tune.steps
     random_search: bool = False  # also a random-search baseline at the same budget (front and report)
+    # -- robust tuning against a searched worst case (fjtune.worst): every adversary_every
+    # evaluations a short worst-case search (worst.* keys: measure, starts, directions, ...) at
+    # the current gains, adversary_iterations ascent steps from the training draws' worst, and
+    # its plant replaces the last training member; the held-out record adds the worst case
+    # searched against the start's and the tuned gains (worst.budget each)
+    adversary: bool = False
+    adversary_every: int = 10
+    adversary_iterations: int = 3
 
 
 # ---- python -m fjtune worst -------------------------------------------------------------------
@@ -293,7 +301,7 @@ class WorstConfig:
     budget: int = 1000  # compute, in forward runs of one member (Monte-Carlo draws' worth)
     first_batch: int = 256  # Monte-Carlo draws 0 .. first_batch-1 seed the starts (part of the budget)
     starts: int = 4  # the worst draws the ascent starts from
-    directions: int = 8  # random directions per start and iteration
+    directions: int = 7  # random directions per start and iteration (starts x (directions + 1): a power of two wastes nothing)
     step: float = 0.25  # initial step: the largest coordinate change, in box units (the box is [0, 1]^d)
     fd_step: float = 1e-4  # forward-difference step, box units (gradient=fd)
     power: int = 16  # p of the p-norm of |e| over the settle window (the ultimate bound's smooth stand-in)

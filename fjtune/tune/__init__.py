@@ -39,6 +39,7 @@ class TuneResult:
     goals: Goals
     history: list  # per evaluation: cost, each goal's g, feasible, the training step, failures
     candidates: list  # evaluations that met every goal on the training draws, lowest cost first
+    adversary: list = dataclasses.field(default_factory=list)  # the worst-case rounds (tune.adversary)
 
     def gains_at(self, i: int) -> Float[np.ndarray, "6"]:
         """The gains of evaluation ``i`` (inside the box exactly: exp(log(bound)) may miss it by an ulp)."""
@@ -60,6 +61,7 @@ def tune(
     start: Float[np.ndarray, "6"] | None = None,
     memory_budget_mb: float = 2048.0,
     progress: bool = False,
+    adversary=None,
 ) -> TuneResult:
     """Tune the gains on the batch ``train``; ``start`` (default: ``tune.start``, else the
     batch's gains, all equal) is where the descent begins.
@@ -67,7 +69,10 @@ def tune(
     The training runs take their step from the members' stiffness at each iterate and verify
     failures (:class:`.training.Trainer`); the hard goals of ``config`` (:mod:`.goals`) are
     constraints of an augmented Lagrangian. The result's ``gains`` are the lowest-cost
-    iterate that meets every goal on the training draws.
+    iterate that meets every goal on the training draws. ``adversary``
+    (:class:`.adversary.Adversary`): worst-case rounds between the gain steps, each replacing
+    the last training member; the descent then runs every step and the design is chosen among
+    the evaluations on the last batch.
     """
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
@@ -91,24 +96,34 @@ def tune(
     al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
     history: list[dict] = []
 
+    state = {"trainer": trainer, "round": 0, "last": None}
+
     def evaluate(theta):
-        s, info = cache.pop() if cache else trainer(theta)
+        if adversary is not None and adversary.due(len(history)):
+            s_prev, info_prev = state["last"]
+            batch = adversary.round(np.asarray(space.gains(theta)), state["trainer"].train,
+                                    np.asarray(s_prev.rms_error), info_prev["dt"])
+            state["trainer"] = dataclasses.replace(state["trainer"], train=batch)
+            state["round"] += 1
+        s, info = cache.pop() if cache else state["trainer"](theta)
+        state["last"] = (s, info)
         value, grad = objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
         g, dg = constraints(goals, s, info["failures"] / B)
         pen, dpen = al.penalty(g, dg)
         al.observe(g)
-        history.append({"cost": float(value), **{f"g_{k}": float(v) for k, v in g.items()},
+        history.append({"cost": float(value), **{f"g_{k}": float(v) for k, v in g.items()}, "batch": state["round"],
                         "feasible": feasible(g), "peak_torque": float(np.max(np.where(s.ok, s.peak_torque, -np.inf))),
                         **info})
         return float(value) + pen, np.asarray(grad) + dpen
 
-    descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=config.patience,
+    patience = config.steps if adversary is not None else config.patience  # batches' costs are not comparable
+    descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=patience,
                       min_delta=config.min_delta, progress=progress,
                       describe=lambda th: gains_text(space.gains(th)))
-    ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"])]
+    ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"]) and h["batch"] == state["round"]]
     candidates = sorted(ok, key=lambda i: history[i]["cost"])
     result = TuneResult(gains=None, start=space.start, space=space, objective=obj, descent=descent, goals=goals,
-                        history=history, candidates=candidates)
+                        history=history, candidates=candidates, adversary=adversary.rounds if adversary else [])
     return dataclasses.replace(result, gains=result.gains_at(candidates[0]) if candidates else None)
 
 

@@ -22,6 +22,9 @@ from ..report.tune_figures import closed_loops, cost_history, trade_off_front
 from ..study.tables import csv_text
 from ..sim.problem import GAIN_NAMES
 from ..tune import gains_text, tune
+from ..tune.adversary import adversary_from, worst_cases
+from ..tune.adversary import check as check_adversary
+from ..tune.adversary import summary as adversary_summary
 from ..tune.baseline import random_search
 from ..tune.evaluation import (HELDOUT_KEYS, WORST_KEYS, goals_met, heldout_runs, shortfall, theorem_beside,
                                training_and_heldout, training_settings)
@@ -68,6 +71,8 @@ def validate(c: Config) -> None:
                           t.al_every if t.al_every < 1 else t.al_rho, "must be >= 1 (al_every) and > 0 (al_rho)")
     optimizer(t.optimizer, t.lr, t.clip_norm, t.max_bad_steps)
     batch_function(t.gradient)
+    if t.adversary:
+        check_adversary(c, problem_from(c))
 
 
 def _record(res, heldout: dict, theorem: dict, chosen: str | None, labels: dict, goals) -> dict:
@@ -92,7 +97,8 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
     (TuneResult, record, held-out trajectories, their times)."""
     t = cfg.tune if goals_override is None else dataclasses.replace(cfg.tune, **goals_override)
     res = tune(problem.robot, train, settings=training_settings(cfg), controller=problem.controller, config=t,
-               step=problem.step, start=start, memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
+               step=problem.step, start=start, memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress,
+               adversary=adversary_from(cfg, problem, training_settings(cfg)))
     k = t.heldout_candidates if res.goals.any else 1
     labels = {"initial": res.start, **{f"candidate_{i}": res.gains_at(i) for i in res.candidates[:k]}}
     heldout, time, runs = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held, labels,
@@ -128,6 +134,9 @@ def main(cfg: Config, outdir: Path) -> dict:
                      "horizon": training_settings(cfg).t_end},
         "config": dataclasses.asdict(t),
     }
+    if t.adversary:  # the worst case searched against each design, beside the held-out draws
+        designs = {"initial": res.start, **({"tuned": [rec["tuned"]["gains"][g] for g in GAIN_NAMES]} if chosen else {})}
+        out |= {"adversary": res.adversary, "worst_case": worst_cases(cfg, problem, designs)}
     write_json(outdir / "tune.json", out)
     write_npz(outdir / "history.npz", cost=np.array([e["cost"] for e in h]),
               gains=np.stack([np.asarray(res.space.gains(th)) for th in d.thetas]))
@@ -138,6 +147,8 @@ def main(cfg: Config, outdir: Path) -> dict:
     save_figure(closed_loops(time, shown, f"{cfg.name}: unperturbed plant (shaded: settle window)",
                              problem.settings.settle_time), outdir / "tune_closed_loops.png", dpi=110)
     print(summary(cfg.name, out, res.start, rec["tuned"]["gains"] if chosen else None), flush=True)
+    if t.adversary:
+        print(adversary_summary(out), flush=True)
     return out
 
 
