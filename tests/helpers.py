@@ -54,3 +54,16 @@ def run_cli(*args: str, cwd=REPO, env=None) -> subprocess.CompletedProcess:
     e = dict(os.environ, **(env or {}))
     return subprocess.run([sys.executable, "-m", "fjtune", *args], cwd=cwd, env=e,
                           capture_output=True, text=True, timeout=600)
+
+
+def assert_refused(argv: list[str], expected: str, tmp_path: Path, capsys) -> None:
+    """The command line (in-process) refuses ``argv``: exit code 2, one line on stderr that
+    contains ``expected``, nothing under ``tmp_path`` (where the run would have written)."""
+    from fjtune.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from fjtune.cli import main
 from fjtune.config import compose
 from fjtune.report import sweep_figures, theory_figures
 from fjtune.sim.status import Status
@@ -29,6 +28,8 @@ from fjtune.study.grid import Grid, grid_from
 from fjtune.study.statements import point_decisions, statements
 from fjtune.study.tables import bands, point_rows
 from fjtune.verbs import sweep as sweep_verb
+
+from helpers import assert_refused
 
 SCALES = [0.5, 1.0, 2.0, 300.0]  # 300: every sample fails (the sweep tests' fixture)
 TINY = ["+experiment=single_link", "sim.t_end=0.2", "sim.chunk_size=8", "sim.progress=false", "sim.dt=0.001",
@@ -306,12 +307,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys)
     overrides, expected = BAD[case]
     args = ["sweep", *TINY, "sweep.seeds=8", *overrides, f"hydra.run.dir={tmp_path / 'run'}",
             f"sweep.store={tmp_path / 'store'}"]
-    with pytest.raises(SystemExit) as exit_:
-        main(args)
-    err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 2
-    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
-    assert list(tmp_path.iterdir()) == []
+    assert_refused(args, expected, tmp_path, capsys)
 
 
 def test_point_rows_of_a_subset_count_what_was_computed():

@@ -25,6 +25,8 @@ from fjtune.worst import worst_case
 from fjtune.worst.probe import Probe
 from fjtune.worst.search import iterations_for
 
+from helpers import assert_refused
+
 SHORT = ("sim.t_end=0.5", "sim.progress=false")
 # one coordinate: the initial offset (every other range a point)
 ONE_D = ("montecarlo.amp_factor=[1,1]", "montecarlo.freq_factor=[1,1]", "montecarlo.phase_jitter=0",
@@ -153,18 +155,15 @@ BAD = {
     "gradient": (["worst.gradient=reverse"], "worst.gradient='reverse'"),
     "nothing uncertain": (list(ONE_D[:-1]) + ["montecarlo.init_offset=0"], "montecarlo='ranges'"),
     "draw": (["montecarlo.draw=3"], "montecarlo.draw=3"),
+    "stand-in grid": (["worst.save_every=0.0015"], "worst.save_every=0.0015: must be a multiple of 0.001 s"),
 }
 
 
 @pytest.mark.parametrize("case", list(BAD))
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, tmp_path, capsys):
     overrides, expected = BAD[case]
-    with pytest.raises(SystemExit) as exit_:
-        main(["worst", "+experiment=single_link", *SHORT, *SMALL, *overrides, f"hydra.run.dir={tmp_path / 'run'}"])
-    err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 2
-    assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
-    assert list(tmp_path.iterdir()) == []
+    assert_refused(["worst", "+experiment=single_link", *SHORT, *SMALL, *overrides, f"hydra.run.dir={tmp_path / 'run'}"],
+                   expected, tmp_path, capsys)
 
 
 # ---- robust tuning ---------------------------------------------------------------------------

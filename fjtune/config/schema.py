@@ -305,6 +305,7 @@ class WorstConfig:
     step: float = 0.25  # initial step: the largest coordinate change, in box units (the box is [0, 1]^d)
     fd_step: float = 1e-4  # forward-difference step, box units (gradient=fd)
     power: int = 16  # p of the p-norm of |e| over the settle window (the ultimate bound's smooth stand-in)
+    save_every: float = 0.01  # the stand-in's time grid [s] (the true measure is on every step): a multiple of sim.save_every
     gradient: str = "fd"  # "fd": forward differences along the directions; "jvp": one jax.jvp
     compare: bool = True  # also the Monte-Carlo maximum of the same budget (draws 0 .. budget-1)
 

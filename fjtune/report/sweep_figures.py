@@ -109,7 +109,7 @@ def bound_heatmap(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"], median
     for (j, i), r in np.ndenumerate(failure_rate):
         if r >= 1:
             ax.add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False, hatch="xx", color="tab:red"))
-        label = "" if r >= 1 else f"{median[j, i]:.3g}"
+        label = "" if r >= 1 else f"{median[j, i]:.3g}" if np.isfinite(median[j, i]) else "no ok sample"
         if r > 0:
             label += f"\n{100 * r:.0f}% failed"
             if failure_lo is not None and failure_hi is not None:
@@ -120,8 +120,8 @@ def bound_heatmap(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"], median
     ax.set_yticks(range(len(y)), [f"{v:.3g}" for v in y], fontsize=7)
     ax.set_xlabel(xkey)
     ax.set_ylabel(ykey)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7, loc="upper left")
+    if ax.get_legend_handles_labels()[0]:  # below the map: no cell hidden
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
     ax.set_title(title + (f"\n({100 * confidence:g} % intervals; {'; '.join(notes)})" if notes else ""), fontsize=9)
     fig.tight_layout()
     return fig

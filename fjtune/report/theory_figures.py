@@ -136,8 +136,8 @@ def bounded_fraction_map(x: Float[np.ndarray, " X"], y: Float[np.ndarray, " Y"],
         axis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # no crowded minor labels
     ax.set_xlabel(xkey)
     ax.set_ylabel(ykey)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8, loc="upper left")
+    if ax.get_legend_handles_labels()[0]:  # below the map: no cell hidden
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
     if failure_lo is not None:
         note += f"; [ ]: {100 * confidence:g} % interval"
     note = "; ".join([note, *notes])

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import numpy as np
 from jaxtyping import Int
 
@@ -47,10 +48,6 @@ class Looks:
     @property
     def per_look(self) -> int:
         return math.ceil(self.grid.seeds / self.looks)
-
-    def look_of(self, draws: Int[np.ndarray, " P"]) -> Int[np.ndarray, " P"]:
-        """How many looks a point with ``draws`` draws has had."""
-        return np.ceil(np.asarray(draws) / self.per_look).astype(int)
 
 
 def looks_from(cfg: Config, grid: Grid) -> Looks | None:
@@ -117,8 +114,10 @@ def compute(cfg: Config, job: Prepared, looks: Looks, timings: dict, primary: bo
             if got is not None and not np.array_equal(got.get(SAMPLE), ids):
                 got = None  # not this schedule's chunk
             if got is None:
-                # one shape for every chunk (one compiled program): the short one repeats its ids
-                full = compute_samples(cfg, job, np.resize(ids, job.chunk_size), timings)
+                # A look's last chunk is as short as it is: the engine pads it to a power of two (the
+                # programs the verification's re-runs use already), never below two members per device
+                # (a batch of one is a program whose last bits differ from the batched runs').
+                full = compute_samples(cfg, job, np.resize(ids, max(len(ids), 2 * jax.device_count())), timings)
                 got = {name: a[: len(ids)] for name, a in full.items()} | {SAMPLE: ids}
                 if primary:
                     job.store.save(k, got)

@@ -93,13 +93,6 @@ def not_significant(failure_hi: np.ndarray, level: float) -> np.ndarray:
     return np.asarray(failure_hi, float) > level
 
 
-def describe(confidence: float, level: float) -> str:
-    """One line for titles and legends: what the error bars and marks mean."""
-    pct = lambda x: f"{100 * x:g} %"
-    return (f"bars: {pct(confidence)} Clopper-Pearson interval; marked: upper end > {pct(level)} "
-            f"(all bounded not significant)")
-
-
 def planned_draws(eps: float, delta: float) -> int:
     """ceil(ln delta / ln(1 - eps)): the draws that certify "failure probability <= eps with
     confidence 1 - delta" when none fails (:func:`fjtune.study.confidence.samples_needed`)."""

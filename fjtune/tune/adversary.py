@@ -61,6 +61,7 @@ class Adversary:
     step: float
     fd_step: float
     power: int
+    save_every: float
     seed: int = 0
     point: np.ndarray | None = None  # the current worst plant's coordinates
     rounds: list = dataclasses.field(default_factory=list)
@@ -76,8 +77,8 @@ class Adversary:
         starts = self.box.coordinates(base, jax.tree.map(lambda a: a[take], train))
         if self.point is not None:
             starts = np.concatenate([self.point[None], starts])
-        probe = Probe(self.robot, self.controller, dataclasses.replace(self.settings, dt=dt), base, self.box,
-                      self.measure, self.power)
+        probe = Probe(self.robot, self.controller, dataclasses.replace(self.settings, dt=dt, save_every=self.save_every),
+                      base, self.box, self.measure, self.power)
         asc = ascend(probe, starts, self.iterations, directions=self.directions, step=self.step, fd_step=self.fd_step,
                      seed=self.seed + len(self.rounds))
         k = int(np.nanargmax(np.where(np.isfinite(asc.top_true), asc.top_true, -np.inf)))
@@ -114,7 +115,8 @@ def adversary_from(cfg: Config, problem: Problem, settings: SimSettings) -> Adve
     w, t = cfg.worst, cfg.tune
     return Adversary(problem.robot, problem.controller, settings, problem.params,
                      box_from(problem.robot, problem.params, cfg.montecarlo), w.measure, t.adversary_every,
-                     t.adversary_iterations, w.starts, w.directions, w.step, w.fd_step, w.power, cfg.seed)
+                     t.adversary_iterations, w.starts, w.directions, w.step, w.fd_step, w.power, float(w.save_every),
+                     cfg.seed)
 
 
 def worst_cases(cfg: Config, problem: Problem, designs: dict[str, np.ndarray]) -> dict[str, dict]:

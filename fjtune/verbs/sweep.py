@@ -87,6 +87,10 @@ def main(cfg: Config, outdir: Path) -> dict:
           f"ultimate bound median {s['ultimate_bound_median']:.4g} max {s['ultimate_bound_max']:.4g}; "
           f"{timings['total_s']:.1f} s (engine {timings.get('engine_s', 0.0):.1f} s, of which compile "
           f"{timings.get('engine_compile_s', 0.0):.1f} s) -> {outdir}")
+    if record["stopping"]:
+        st = record["stopping"]
+        print(f"sequential: {st['draws']} of {st['fixed_draws']} draws ({100 * st['fraction']:.0f} %); decisions "
+              + ", ".join(f"{k} {v}" for k, v in st["decisions"].items()))
     return record
 
 

@@ -12,6 +12,7 @@ that replay it with ``simulate``; the Monte-Carlo maxima; the search's trace and
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 from pathlib import Path
 
@@ -65,6 +66,15 @@ def job_overrides(outdir: Path, replaced: list[str]) -> list[str]:
     return out
 
 
+def _ratio(found: float, reference: float) -> float:
+    """found / reference (the worst case over the Monte-Carlo maximum): inf where only the search
+    found a failure, 0 where only Monte-Carlo did, nan where both did or nothing is defined."""
+    f, r = float(found), float(reference)
+    if math.isnan(f) or math.isnan(r) or r == 0 or (math.isinf(f) and math.isinf(r)):
+        return float("nan")
+    return f / r
+
+
 def record_of(cfg: Config, wc, timings: dict | None = None, outdir: Path | None = None) -> dict:
     """worst.json's content."""
     overrides = replay_overrides(cfg, wc.params)
@@ -80,7 +90,7 @@ def record_of(cfg: Config, wc, timings: dict | None = None, outdir: Path | None 
                              "command": " ".join(["python -m fjtune simulate", f"+experiment={cfg.name}",
                                                   *map(shlex.quote, overrides)])}},
         "montecarlo": mc,
-        "ratio": value / reference["max"] if reference["max"] else None,
+        "ratio": _ratio(value, reference["max"]),
         "compute": wc.compute, "seconds": wc.seconds, "timings": timings or {},
         "ascent": None if wc.ascent is None else {"iterations": 1 + max((r["iteration"] for r in wc.ascent.trace),
                                                                          default=-1),

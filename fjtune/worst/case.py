@@ -5,7 +5,8 @@
    tune's draws) is simulated with the configured step control and verification.
 2. Its worst ``starts`` draws that stayed bounded seed the ascent (:func:`.search.ascend`) in
    the box of the ``montecarlo.*`` ranges (:mod:`fjtune.sim.uncertainty`), for the iterations
-   the budget leaves. (If a draw of the batch already fails, that failure is the worst case.)
+   the budget leaves, every run at the starts' smallest step, the ultimate bound's stand-in on
+   the grid ``worst.save_every`` (saving the trajectory every step costs about a third more). (If a draw of the batch already fails, that failure is the worst case.)
 3. The ascent's best point per start, and every plant that failed on the way, are simulated
    again as in 1.: the true measure (or a verified failure) picks the worst plant.
 4. With ``worst.compare``, draws first_batch .. budget-1 complete a Monte-Carlo batch of the
@@ -25,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from ..config import Config, delay_bounds, gains_of, step_control_from
+from ..config import Config, auto_step, delay_bounds, gains_of, step_control_from
 from ..errors import FjtuneError
 from ..sim.configured import Problem
 from ..sim.metrics import METRIC_NAMES
@@ -55,6 +56,11 @@ def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
             raise FjtuneError(f"{key}.{name}", v, "must be in (0, 1] (box units: the box is [0, 1]^d)")
     if not (isinstance(w.power, int) and w.power >= 2):
         raise FjtuneError(f"{key}.power", w.power, "must be an integer >= 2")
+    grid = cfg.sim.save_every if auto_step(cfg) else cfg.sim.dt  # every step of the search divides it
+    if not (isinstance(w.save_every, (int, float)) and w.save_every > 0 and w.save_every <= cfg.sim.t_end
+            and abs(w.save_every / grid - round(w.save_every / grid)) < 1e-6 * max(1.0, w.save_every / grid)):
+        raise FjtuneError(f"{key}.save_every", w.save_every, f"must be a multiple of {grid:g} s (sim.save_every "
+                          f"with sim.dt=auto, else sim.dt) and at most sim.t_end")
     iterations = check_budget(w.budget, w.first_batch, w.starts, w.directions, key)
     check_valid(problem.robot, problem.params, cfg.montecarlo)
     if not box_from(problem.robot, problem.params, cfg.montecarlo).size:
@@ -121,8 +127,8 @@ def worst_case(cfg: Config, problem: Problem, *, gains: Float[np.ndarray, "6"] |
         starts = worst_draws(true0, status0, w.starts)
         z0 = box.coordinates(base, jax.tree.map(lambda a: a[starts], first))
         dt = float(np.min(res0.metrics["dt"][starts]))  # one step for every run of the search
-        probe = Probe(robot, controller, dataclasses.replace(settings, dt=dt), base, box, w.measure, w.power,
-                      cfg.sim.memory_budget_mb)
+        probe = Probe(robot, controller, dataclasses.replace(settings, dt=dt, save_every=float(w.save_every)), base, box,
+                      w.measure, w.power, cfg.sim.memory_budget_mb)
         t0 = time.perf_counter()
         ascent = ascend(probe, z0, iterations, directions=w.directions, step=w.step, fd_step=w.fd_step,
                         gradient=w.gradient, seed=cfg.seed, progress=progress)
