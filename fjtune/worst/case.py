@@ -40,7 +40,7 @@ from .probe import GRADIENTS, Probe
 from .search import Ascent, ascend, check_budget, running_max, worst_draws, worst_of
 
 REPORTED = (*METRIC_NAMES, "status", "dt", "verified", "step_margin")  # of the worst plant's final run
-FAILED_CANDIDATES = 4  # plants that failed during the ascent, simulated again at most
+FAILED_CANDIDATES = 4  # plants that failed during the ascent, simulated again at most (as the budget allows)
 
 
 def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
@@ -135,7 +135,8 @@ def worst_case(cfg: Config, problem: Problem, *, gains: Float[np.ndarray, "6"] |
         seconds["ascent"] = time.perf_counter() - t0
         compute["ascent"] = probe.members_run + probe.jvp_members_run
         compute["ascent_jvp_members"] = probe.jvp_members_run
-        points = ascent.candidates[: 2 * w.starts + FAILED_CANDIDATES]
+        room = w.budget - w.first_batch - compute["ascent"]  # >= 2 starts by the budget's iterations
+        points = ascent.candidates[: max(len(ascent.best), min(room, 2 * w.starts + FAILED_CANDIDATES))]
         t0 = time.perf_counter()
         candidates = box.members(base, points)
         final = run(candidates)
