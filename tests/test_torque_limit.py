@@ -10,7 +10,7 @@ import numpy as np
 import fjtune
 from fjtune import Status
 from fjtune.sim import forward, tangent
-from fjtune.sim.problem import StepControl, broadcast, stack
+from fjtune.sim.problem import broadcast, stack
 from fjtune.sim.simulate import Engine, _reference_rows, simulate
 from fjtune.tune.sensitivity import log_gains_setter
 

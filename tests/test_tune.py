@@ -16,7 +16,6 @@ import pytest
 
 import fjtune
 from fjtune.cli import main
-from fjtune.control import CONTROLLERS
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.problem import GAIN_NAMES
 from fjtune.tune import TuneConfig, tune

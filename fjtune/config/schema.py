@@ -3,7 +3,7 @@
 Hydra composes the YAML of ``conf/`` (and the sweep specs of ``sweeps/``) against
 :class:`Config`, so an unknown key or a value of the wrong type fails before anything runs;
 :func:`fjtune.config.validate` then checks every value's range. Every verb reads the same
-schema; a verb uses its own sections (``sweep``, ``check``, ``tune``) and leaves the others be.
+schema; a verb uses its own sections (``sweep``, ``check``, ``tune``, ``worst``) and leaves the others be.
 
 This module imports no other part of fjtune: every layer above may read the schema.
 """
@@ -37,6 +37,14 @@ class PlantConfig:
     tau2: float = 2.0
     # |u_i| that reaches joint i saturates here: a number, one per joint, or null (no limit)
     torque_limit: Any = None
+    # The plant's own numbers, one per physical parameter (the robot's param_names order) or per
+    # disturbance coefficient; null: the example's. Every number of a plant is a key, so any
+    # plant (a worst case found by `python -m fjtune worst`, a sweep's drawn row) replays with
+    # `simulate` from overrides alone.
+    pert_amp: Any = None  # theta_j(t) = theta0_j + s * pert_amp_j * sin(pert_freq_j t + pert_phase_j)
+    pert_freq: Any = None
+    pert_phase: Any = None
+    dist_coef: Any = None  # the coefficients of d1, d2 (robot-specific layout)
 
 
 @dataclasses.dataclass
@@ -156,6 +164,26 @@ class SweepConfig:
     # a multirun); null: every chunk. merge: the whole sweep's tables from the store, nothing computed
     shard: str | None = None
     merge: bool = False
+    # -- what the Monte-Carlo figures guarantee (fjtune.study.statements) ----------------------
+    # The confidence of every interval and bound in summary.csv, sweep.json and the figures
+    # (Clopper-Pearson intervals on the failure probability, order-statistic bounds on the p95).
+    # This is the key; there is no `study` section (fjtune.study.confidence's `study.*` names
+    # are its functions' arguments).
+    confidence: float = 0.95
+    # The failure probability "all bounded" is tested against: the figures mark points whose
+    # Clopper-Pearson upper end is above it, summary.csv's `decision` says below/above/undecided,
+    # and sequential stopping decides against it.
+    failure_level: float = 0.05
+    # -- planned sample sizes and sequential stopping (fjtune.study.sequential) ---------------
+    # [eps, delta]: print the number of draws that certifies "failure probability <= eps with
+    # confidence 1 - delta" when none fails, N = ceil(ln delta / ln(1 - eps)); null: no plan.
+    plan: list[float] | None = None
+    use_plan: bool = False  # draw the plan's N per point (sweep.seeds is then ignored)
+    # 0: every point gets sweep.seeds draws. L >= 1: the draws come in L looks of
+    # ceil(seeds / L) per point, and a point stops at the first look where the failure
+    # probability is decided below or above sweep.failure_level at sweep.confidence
+    # (Bonferroni-corrected over the L planned looks).
+    stop_looks: int = 0
 
 
 # ---- python -m fjtune check (Theorem 3.1, shared/spec/theorem31.md) ---------------------------
@@ -275,6 +303,37 @@ class TuneConfig:
     # one forward run, returned as the job's value (hydra/sweeper=fjtune_optuna minimises it)
     mode: str = "tune"
     at: PointConfig = field(default_factory=PointConfig)
+    # -- robust tuning against a searched worst case (fjtune.worst): every adversary_every
+    # evaluations a short worst-case search (worst.* keys: measure, starts, directions, ...) at
+    # the current gains, adversary_iterations ascent steps from the training draws' worst, and
+    # its plant replaces the last training member; the held-out record adds the worst case
+    # searched against the start's and the tuned gains (worst.budget each)
+    adversary: bool = False
+    adversary_every: int = 10
+    adversary_iterations: int = 3
+
+
+# ---- python -m fjtune worst -------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class WorstConfig:
+    """The worst case over the uncertainty set: the ``montecarlo.*`` ranges as a box (amplitude
+    and frequency factors and phases of the perturbations, disturbance factors, the initial
+    offset, the delays where montecarlo.tau1/tau2 are set), searched by projected gradient
+    ascent from the worst Monte-Carlo draws of a first batch (:mod:`fjtune.worst`)."""
+
+    measure: str = "ultimate_bound"  # maximised: ultimate_bound | rms_error | peak_torque
+    budget: int = 1000  # compute, in forward runs of one member (Monte-Carlo draws' worth)
+    first_batch: int = 256  # Monte-Carlo draws 0 .. first_batch-1 seed the starts (part of the budget)
+    starts: int = 4  # the worst draws the ascent starts from
+    directions: int = 7  # random directions per start and iteration (starts x (directions + 1): a power of two wastes nothing)
+    step: float = 0.25  # initial step: the largest coordinate change, in box units (the box is [0, 1]^d)
+    fd_step: float = 1e-4  # forward-difference step, box units (gradient=fd)
+    power: int = 16  # p of the p-norm of |e| over the settle window (the ultimate bound's smooth stand-in)
+    save_every: float = 0.01  # the stand-in's time grid [s] (the true measure is on every step): a multiple of sim.save_every
+    gradient: str = "fd"  # "fd": forward differences along the directions; "jvp": one jax.jvp
+    compare: bool = True  # also the Monte-Carlo maximum of the same budget (draws 0 .. budget-1)
 
 
 # ---- the root ------------------------------------------------------------------------------------
@@ -294,4 +353,5 @@ class Config:
     sweep: SweepConfig = field(default_factory=SweepConfig)
     check: CheckConfig = field(default_factory=CheckConfig)
     tune: TuneConfig = field(default_factory=TuneConfig)
+    worst: WorstConfig = field(default_factory=WorstConfig)
     seed: int = 0

@@ -55,7 +55,6 @@ def sample_chunks(n_steps: int, length: int, points: int) -> tuple[int, ...]:
 
 
 def _record(stepper: Stepper, carry: Carry, qr) -> dict:
-    n = stepper.loop.n
     y = carry.y
     B = y.q1.shape[-1]
     eta = jnp.concatenate(jax.tree.leaves(y.c)) if jax.tree.leaves(y.c) else jnp.zeros((0, B), y.q1.dtype)

@@ -21,7 +21,6 @@ The batch is organised before it is compiled and run:
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp

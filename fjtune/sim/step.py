@@ -140,7 +140,6 @@ class Stepper:
     def init(self, c: Constants, ref0: RefSample) -> Carry:
         """The carry at t = 0; ``ref0``: the reference sample at t = 0 (fields (n, B) or (n, 1))."""
         loop, s, p = self.loop, self.settings, c.p
-        n = loop.n
         B = p.x0.shape[-1]
         dtype = p.x0.dtype
         y0, z0 = loop.initial_state(p, ref0)
@@ -170,7 +169,7 @@ class Stepper:
         store for grid point k + 1). ``wins``: :meth:`windows` at this step. Pure in its
         inputs, so the sensitivities differentiate exactly this."""
         loop, s = self.loop, self.settings
-        n, h = loop.n, s.dt
+        h = s.dt
         k, y, z = carry.k, carry.y, carry.z
         t = k.astype(y.q1.dtype) * h
         ref_half, ref_end = refs

@@ -31,6 +31,7 @@ from .axes import with_value
 from .grid import Grid, grid_from
 from .samples import sample_params, tau_bound
 from .shards import chunks_of, missing_error
+from .statements import check as check_statements
 from .store import ChunkStore, chunk_ranges, config_hash
 from .timing import measured
 
@@ -42,6 +43,7 @@ STORED_NAMES = ("gains", "tau", *RESULT_NAMES)  # a chunk file without one of th
 
 def plan(cfg: Config) -> Grid:
     """The sweep's grid, with every axis value range-checked as the config key it sets."""
+    check_statements(cfg.sweep)
     grid = grid_from(cfg.sweep)
     for i, (key, values) in enumerate(zip(grid.keys, grid.values)):
         for v in values:
@@ -114,6 +116,12 @@ def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
     # The short last chunk is filled with samples from the start (not copies of one): every chunk
     # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
     ids = np.arange(r.start, r.start + job.chunk_size) % job.grid.n_samples
+    return {name: a[: len(r)] for name, a in compute_samples(cfg, job, ids, timings).items()}
+
+
+def compute_samples(cfg: Config, job: Prepared, ids: np.ndarray, timings: dict) -> dict:
+    """The samples ``ids`` (any of the sweep's, in any order): the gains simulated, the numbers
+    drawn (delays included) and the engine's measures, one row per id."""
     # Drawn as the problem's numbers, then made the engine's (sim.precision), so that the table
     # records the very numbers simulated (a float32 sweep's gains are float32 values).
     dtype = jnp.dtype(cfg.sim.precision)
@@ -125,7 +133,7 @@ def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
                        chunk_size=job.chunk_size, dtype=dtype)
     got = {"gains": np.asarray(params.gains), **drawn_numbers(engine_numbers(job.base), params),
            **{m: res.metrics[m] for m in RESULT_NAMES}}
-    return {name: a[: len(r)] for name, a in got.items()}
+    return got
 
 
 def stored(job: Prepared, ks: list[int]) -> tuple[dict[int, dict], list[int]]:

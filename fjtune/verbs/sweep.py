@@ -27,17 +27,23 @@ from ..sim import shard
 from ..sim.metrics import summarize
 from ..sim.status import Status
 from ..study.grid import Grid
+from ..study import sequential
 from ..study.shards import chunks_of, missing_error, shard_of
+from ..study.statements import plan_of, statements
 from ..study.sweep import compute, merged, plan, prepare
-from ..study.tables import bands, csv_text, point_rows, sample_rows
+from ..study.tables import bands, csv_text, point_rows, sample_ids, sample_rows
 from ..study.theory_columns import with_theory
 from ..study.timing import measured
 
 
 def validate(cfg: Config) -> None:
-    """The grid and its values, a writable store, the split keys (before any directory exists);
-    a merge's chunks must all be in the store."""
-    plan(cfg)
+    """The grid and its values, the plan and the stopping rule, a writable store, the split keys
+    (before any directory exists); a merge's chunks must all be in the store."""
+    looks = sequential.looks_from(cfg, plan(cfg))
+    if looks is not None and (cfg.sweep.shard is not None or cfg.sweep.merge):
+        key = "sweep.shard" if cfg.sweep.shard is not None else "sweep.merge"
+        raise FjtuneError(key, getattr(cfg.sweep, key.split(".")[1]), "cannot split a sequential sweep "
+                          "(sweep.stop_looks > 0): its next look depends on every point's results so far")
     if cfg.montecarlo.draw is not None:
         raise FjtuneError("montecarlo.draw", cfg.montecarlo.draw,
                           "replays one draw with the simulate verb; a sweep draws sweep.seeds per grid point")
@@ -76,34 +82,47 @@ def main(cfg: Config, outdir: Path) -> dict:
         if primary:
             job.store.describe({"hash": job.hash, "chunk_size": job.chunk_size, "samples": grid.n_samples,
                                 "versions": job.versions, "config": dataclasses.asdict(cfg)})
+        planned, looks = announce(cfg, grid)
         replaced: list[int] = []
         if s.merge:
             results, computed, reused = merged(job), [], list(range(len(job.ranges)))
-        else:
+        elif looks is None:
             results, computed, reused = compute(cfg, job, timings, primary, part, replaced)
+        else:
+            results, computed, reused = sequential.compute(cfg, job, looks, timings, primary)
+        rows = None if part is not None else point_rows(grid, results, s.confidence, s.failure_level,
+                                                        looks.looks if looks else 1)
         if primary and part is None:  # a shard's samples are a part: its tables come from the merge
             with measured(timings, "write_s"):
-                per_point = with_theory(cfg, grid.per_point_value(results["gains"]), point_rows(grid, results))
+                per_point = with_theory(cfg, gains_per_point(grid, results), rows)
                 write_text(outdir / "samples.csv", csv_text(sample_rows(grid, results)))
                 write_text(outdir / "summary.csv", csv_text(per_point))
             if s.figures:
                 with measured(timings, "figures_s"):
-                    save_figures(grid, results, per_point, outdir, f"{cfg.name}: sweep {s.name}")
+                    save_figures(grid, results, per_point, outdir, f"{cfg.name}: sweep {s.name}",
+                                 s.confidence, s.failure_level)
     timings["engine_run_s"] = timings.get("engine_s", 0.0) - timings.get("engine_compile_s", 0.0)
     record = {
         "experiment": cfg.name, "sweep": s.name, "hash": job.hash, "store": str(job.store.root.resolve()),
         "samples": grid.n_samples, "grid_points": grid.n_points, "seeds": grid.seeds,
         "axes": [{"key": k, "values": v} for k, v in zip(grid.keys, grid.values)],
-        "chunks": {"size": job.chunk_size, "count": len(job.ranges),
+        "chunks": {"size": job.chunk_size, "count": len(job.ranges) if looks is None else len(computed) + len(reused),
                    "computed": computed, "reused": reused, "replaced": replaced},
         "shard": s.shard, "merge": s.merge,
         "devices": jax.device_count(), "processes": jax.process_count(), "backend": jax.default_backend(),
-        "jax_cache_dir": jax.config.jax_compilation_cache_dir, "summary": summarize(results),
+        "jax_cache_dir": jax.config.jax_compilation_cache_dir,
+        "summary": summarize(results) | statements(results, s.confidence, s.failure_level),
+        "confidence": s.confidence, "failure_level": s.failure_level, "plan": planned,
+        "stopping": stopping_record(looks, rows, grid),
         "timings": timings, "versions": job.versions, "config": dataclasses.asdict(cfg),
     }
     if primary:
         write_json(outdir / "sweep.json", record)
         print(_line(cfg, record, timings, outdir))
+        if record["stopping"]:
+            st = record["stopping"]
+            print(f"sequential: {st['draws']} of {st['fixed_draws']} draws ({100 * st['fraction']:.0f} %); "
+                  "decisions " + ", ".join(f"{k} {v}" for k, v in st["decisions"].items()))
     return record
 
 
@@ -123,20 +142,56 @@ def _line(cfg: Config, record: dict, timings: dict, outdir: Path) -> str:
             f"(engine {engine:.1f} s, of which compile {compiled:.1f} s) -> {outdir}")
 
 
-def save_figures(grid: Grid, results: dict, per_point: list[dict], outdir: Path, title: str) -> None:
+def announce(cfg: Config, grid: Grid):
+    """(the plan's record, the stopping schedule), the plan printed before the run."""
+    planned = plan_of(cfg.sweep)
+    if planned:
+        use = "drawn per point (sweep.use_plan)" if planned["used"] else "set sweep.use_plan=true to draw them"
+        print(f"plan: {planned['draws']} draws with no failure certify failure probability <= {planned['eps']:g} "
+              f"with confidence {1 - planned['delta']:g}; {use}", flush=True)
+    looks = sequential.looks_from(cfg, grid)
+    if looks:
+        print(f"sequential: up to {grid.seeds} draws per point in {looks.looks} looks of {looks.per_look}, a point "
+              f"stops once its failure probability is decided against {looks.level:g} at {looks.confidence:g}",
+              flush=True)
+    return planned, looks
+
+
+def gains_per_point(grid: Grid, results: dict) -> np.ndarray:
+    """Each grid point's gains (the draws perturb the plant, never the gains)."""
+    ids = sample_ids(results)
+    first = np.unique(grid.point_of(ids), return_index=True)[1]
+    return np.asarray(results["gains"])[first]
+
+
+def stopping_record(looks, rows: list[dict], grid: Grid) -> dict | None:
+    """What sequential stopping saved: draws made against the fixed design's, decisions."""
+    if looks is None:
+        return None
+    draws = sum(r["count"] for r in rows)
+    return {"looks": looks.looks, "per_look": looks.per_look, "level": looks.level, "draws": draws,
+            "fixed_draws": grid.n_samples, "fraction": draws / grid.n_samples,
+            "decisions": {d: sum(r["decision"] == d for r in rows) for d in ("below", "above", "undecided")}}
+
+
+def save_figures(grid: Grid, results: dict, per_point: list[dict], outdir: Path, title: str,
+                 confidence: float = 0.95, level: float = 0.05) -> None:
     """bound_vs_KEY.png per axis, bound_heatmap.png for two axes, histograms.png with Monte-Carlo."""
     ub, status = results["ultimate_bound"], results["status"]
-    at = grid.sample_points
+    at = grid.points[grid.point_of(sample_ids(results))]
     for a, key in enumerate(grid.keys):
         x = grid.values[a]
-        band = bands(at[:, a], ub, status)
-        fig = sweep_figures.bound_against_axis(band, key, log_x=grid.log[a] or bool(np.all(x > 0)), title=title)
+        band = bands(at[:, a], ub, status, confidence)
+        fig = sweep_figures.bound_against_axis(band, key, log_x=grid.log[a] or bool(np.all(x > 0)), title=title,
+                                               confidence=confidence, level=level)
         save_figure(fig, outdir / f"bound_vs_{key}.png", dpi=110)
     if len(grid.keys) == 2:
         shape = tuple(len(v) for v in grid.values)
         grab = lambda name: np.array([r[name] for r in per_point]).reshape(shape)
         fig = sweep_figures.bound_heatmap(grid.values[1], grid.values[0], grab("ultimate_bound_median"),
-                                          grab("failure_rate"), grid.keys[1], grid.keys[0], title)
+                                          grab("failure_rate"), grid.keys[1], grid.keys[0], title,
+                                          failure_lo=grab("failure_lo"), failure_hi=grab("failure_hi"),
+                                          unresolved=grab("unresolved"), level=level, confidence=confidence)
         save_figure(fig, outdir / "bound_heatmap.png", dpi=110)
     if grid.seeds:
         fig = sweep_figures.measure_histograms({m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")},
