@@ -16,6 +16,7 @@ from pathlib import Path
 from .errors import FjtuneError
 
 CACHE_DIR = Path(__file__).resolve().parent.parent / ".cache" / "jax"
+CACHE_MAX_BYTES = 2 << 30
 _COUNT_FLAG = re.compile(r"--xla_force_host_platform_device_count=(\S*)")
 
 
@@ -78,6 +79,11 @@ def configure(*, devices: int | None = None, x64: bool = True, cache_dir: str | 
     # Programs compiling in over 0.5 s are kept (ours, not the many tiny eager ops), whatever their size.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    # A size limit turns on JAX's LRU cache with a file lock around every read and write. Without
+    # it entries are written in place, unlocked, and processes sharing the directory (a multirun's
+    # jobs, sweep.distributed, the CLI beside a notebook) can read one half-written: a crash in
+    # deserialisation, not an error. Our programs are 0.1-1 MB; 2 GiB keeps thousands.
+    jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
 
 
 def float64_scope(dtype):

@@ -104,8 +104,9 @@ def test_jacobian_is_the_derivative_of_the_right_hand_side():
     k = carry.k - 1
     forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
     theta = c.p.plant.theta0 + c.pert * carry.phase[0]
-    F = lambda y: np.asarray(st.derivative(c, jnp.asarray(y), theta, ref0, forces, carry.modes, carry.z)[0])
-    y0 = np.asarray(carry.y)
+    at = lambda y: carry.y.from_rows(jnp.asarray(y))  # the state from its stacked rows (S, B)
+    F = lambda y: np.asarray(st.derivative(c, at(y), theta, ref0, forces, carry.modes, carry.z)[0].rows())
+    y0 = np.asarray(carry.y.rows())
     eps = 1e-6
     for j in range(y0.shape[0]):
         e = np.zeros_like(y0)

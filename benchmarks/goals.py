@@ -1,0 +1,134 @@
+"""Tuning against real actuators (issue 11's targets), measured from the command line.
+
+    python benchmarks/goals.py [--factor 1.5] [--front 5] [--front-steps 40]
+
+1. The hard goal: the paper gains' held-out mean peak torque P (two_link, the tuner's 64
+   held-out draws), then ``python -m fjtune tune +experiment=two_link
+   tune.peak_torque_max=<factor x P>`` (100 steps, the defaults otherwise), timed from the
+   command line to tune.json. Targets: held-out mean RMS error >= 3x lower than the paper
+   gains', the worst held-out peak torque within the limit, <= 5 min.
+2. The same limit imposed in the plant (``plant.torque_limit``): the tuned and the paper gains
+   on the same held-out draws with the actuator saturating. Target: the tuned design keeps
+   >= 90 % of its error reduction (it does not rely on torque it does not have).
+3. The trade-off front: ``tune.front=N tune.random_search=true`` (random search at the same
+   budget in forward runs beside it), timed. Target: >= 5 points in <= 15 min.
+
+Prints each figure beside its target and writes --out as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cli(args: list[str], outdir: Path) -> float:
+    """``python -m fjtune ARGS`` into ``outdir``; its wall time."""
+    cmd = [sys.executable, "-m", "fjtune", *args, "sim.progress=false", f"hydra.run.dir={outdir}"]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode:
+        raise SystemExit(f"{' '.join(args)} failed ({p.returncode}): {p.stderr.strip().splitlines()[-3:]}")
+    print(p.stdout.strip(), flush=True)
+    return wall
+
+
+def _heldout(overrides: list[str], gains: dict) -> dict:
+    """The held-out measures of each gain set, on two_link with ``overrides`` (the tuner's
+    held-out draws and verification)."""
+    import numpy as np
+
+    import fjtune
+    from fjtune.config import step_control_from
+    from fjtune.tune.evaluation import heldout_runs, training_and_heldout
+
+    problem = fjtune.load("two_link", *overrides)
+    _, held = training_and_heldout(problem.config, problem.params)
+    got, _, _ = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held,
+                             {k: np.asarray(v, float) for k, v in gains.items()},
+                             step=step_control_from(problem.config, verify_default=True))
+    return got
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--factor", type=float, default=1.5, help="the limit, x the paper gains' held-out mean peak")
+    ap.add_argument("--front", type=int, default=5)
+    ap.add_argument("--front-steps", type=int, default=None, help="tune.front_steps (default: tune.steps)")
+    ap.add_argument("--parts", nargs="*", default=["goal", "front"], choices=["goal", "front"])
+    ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "goals.json")
+    a = ap.parse_args()
+
+    import fjtune
+    from fjtune.sim.problem import GAIN_NAMES
+
+    fjtune.configure()
+    paper = fjtune.load("two_link").params.gains
+    out: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "date": time.strftime("%Y-%m-%d %H:%M"),
+                 "load_average": os.getloadavg()}
+    base = _heldout([], {"paper": paper})["paper"]
+    limit = a.factor * base["peak_torque"]
+    out["paper"] = base
+    out["limit"] = limit
+    print(f"paper gains, held out: mean RMS error {base['rms_error']:.4g} rad, mean peak torque "
+          f"{base['peak_torque']:.4g} Nm (worst {base['peak_torque_worst']:.4g}); limit {a.factor:g} x = {limit:.4g} Nm",
+          flush=True)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if "goal" in a.parts:
+            wall = _cli(["tune", "+experiment=two_link", f"tune.peak_torque_max={limit}"], Path(tmp) / "goal")
+            rec = json.loads((Path(tmp) / "goal" / "tune.json").read_text())
+            tuned = rec.get("tuned")
+            goal = {"wall_s": wall, "evaluations": rec["training"]["evaluations"], "tuned": tuned,
+                    "initial": rec.get("initial")}
+            if tuned:
+                g = [tuned["gains"][k] for k in GAIN_NAMES]
+                free, sat = tuned["heldout"], _heldout([f"plant.torque_limit={limit}"], {"paper": paper, "tuned": g})
+                kept = (sat["paper"]["rms_error"] - sat["tuned"]["rms_error"]) / (base["rms_error"] - free["rms_error"])
+                goal |= {"reduction": base["rms_error"] / free["rms_error"], "saturated": sat,
+                         "reduction_saturated": sat["paper"]["rms_error"] / sat["tuned"]["rms_error"],
+                         "reduction_kept": kept}
+                print(f"\ntuned with peak torque <= {limit:.4g} Nm: {wall:.0f} s (target <= 300 s), "
+                      f"{goal['evaluations']} evaluations; held out: mean RMS error {free['rms_error']:.4g} rad, "
+                      f"{goal['reduction']:.2f}x lower than the paper gains' (target >= 3x); worst peak torque "
+                      f"{free['peak_torque_worst']:.4g} Nm ({'within' if free['peak_torque_worst'] <= limit else 'OVER'} "
+                      f"the limit), mean RMS torque {free['rms_torque']:.4g} Nm")
+                print(f"the limit in the plant (plant.torque_limit={limit:.4g}): RMS error paper {sat['paper']['rms_error']:.4g}, "
+                      f"tuned {sat['tuned']['rms_error']:.4g} ({goal['reduction_saturated']:.2f}x); the tuned design keeps "
+                      f"{100 * kept:.1f} % of its error reduction (target >= 90 %), saturated "
+                      f"{100 * sat['tuned']['saturated_fraction']:.2f} % of the time")
+            else:
+                print(f"\nno tuned design met the goal: {rec.get('no_design')} ({wall:.0f} s)")
+            out["goal"] = goal
+        if "front" in a.parts:
+            args = ["tune", "+experiment=two_link", f"tune.front={a.front}", "tune.random_search=true"]
+            if a.front_steps:
+                args.append(f"tune.front_steps={a.front_steps}")
+            wall = _cli(args, Path(tmp) / "front")
+            front = json.loads((Path(tmp) / "front" / "front.json").read_text())
+            out["front"] = {"wall_s": wall, **front}
+            made = sum(p.get("gains") is not None for p in front["front"])
+            print(f"\nfront: {made} of {a.front} points with a design in {wall:.0f} s (target >= 5 in <= 900 s); "
+                  f"random search {front.get('random_search', {}).get('candidates')} candidates beside it")
+            for p, r in zip(front["front"], front.get("random_search", {}).get("points", [{}] * a.front)):
+                tuned = (f"rms_error {p['rms_error']:.4g} worst peak {p['peak_torque_worst']:.4g}" if p.get("gains")
+                         else "no design")
+                rs = (f"rms_error {r['rms_error']:.4g} worst peak {r['peak_torque_worst']:.4g}" if r.get("gains")
+                      else "no design")
+                print(f"  peak <= {p['peak_torque_max']:8.4g}: tuned {tuned}; random search {rs}")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(out, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
