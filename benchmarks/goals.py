@@ -13,6 +13,9 @@
 3. The trade-off front: ``tune.front=N tune.random_search=true`` (random search at the same
    budget in forward runs beside it), timed. Target: >= 5 points in <= 15 min.
 
+Both runs are kept in results/tune/ (two_link_goal/, two_link_front/): ``python -m fjtune
+report`` draws the front from two_link_front/front.json.
+
 Prints each figure beside its target and writes --out as JSON.
 """
 
@@ -24,7 +27,6 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -84,48 +86,49 @@ def main() -> None:
           f"{base['peak_torque']:.4g} Nm (worst {base['peak_torque_worst']:.4g}); limit {a.factor:g} x = {limit:.4g} Nm",
           flush=True)
 
-    with tempfile.TemporaryDirectory() as tmp:
-        if "goal" in a.parts:
-            wall = _cli(["tune", "+experiment=two_link", f"tune.peak_torque_max={limit}"], Path(tmp) / "goal")
-            rec = json.loads((Path(tmp) / "goal" / "tune.json").read_text())
-            tuned = rec.get("tuned")
-            goal = {"wall_s": wall, "evaluations": rec["training"]["evaluations"], "tuned": tuned,
-                    "initial": rec.get("initial")}
-            if tuned:
-                g = [tuned["gains"][k] for k in GAIN_NAMES]
-                free, sat = tuned["heldout"], _heldout([f"plant.torque_limit={limit}"], {"paper": paper, "tuned": g})
-                kept = (sat["paper"]["rms_error"] - sat["tuned"]["rms_error"]) / (base["rms_error"] - free["rms_error"])
-                goal |= {"reduction": base["rms_error"] / free["rms_error"], "saturated": sat,
-                         "reduction_saturated": sat["paper"]["rms_error"] / sat["tuned"]["rms_error"],
-                         "reduction_kept": kept}
-                print(f"\ntuned with peak torque <= {limit:.4g} Nm: {wall:.0f} s (target <= 300 s), "
-                      f"{goal['evaluations']} evaluations; held out: mean RMS error {free['rms_error']:.4g} rad, "
-                      f"{goal['reduction']:.2f}x lower than the paper gains' (target >= 3x); worst peak torque "
-                      f"{free['peak_torque_worst']:.4g} Nm ({'within' if free['peak_torque_worst'] <= limit else 'OVER'} "
-                      f"the limit), mean RMS torque {free['rms_torque']:.4g} Nm")
-                print(f"the limit in the plant (plant.torque_limit={limit:.4g}): RMS error paper {sat['paper']['rms_error']:.4g}, "
-                      f"tuned {sat['tuned']['rms_error']:.4g} ({goal['reduction_saturated']:.2f}x); the tuned design keeps "
-                      f"{100 * kept:.1f} % of its error reduction (target >= 90 %), saturated "
-                      f"{100 * sat['tuned']['saturated_fraction']:.2f} % of the time")
-            else:
-                print(f"\nno tuned design met the goal: {rec.get('no_design')} ({wall:.0f} s)")
-            out["goal"] = goal
-        if "front" in a.parts:
-            args = ["tune", "+experiment=two_link", f"tune.front={a.front}", "tune.random_search=true"]
-            if a.front_steps:
-                args.append(f"tune.front_steps={a.front_steps}")
-            wall = _cli(args, Path(tmp) / "front")
-            front = json.loads((Path(tmp) / "front" / "front.json").read_text())
-            out["front"] = {"wall_s": wall, **front}
-            made = sum(p.get("gains") is not None for p in front["front"])
-            print(f"\nfront: {made} of {a.front} points with a design in {wall:.0f} s (target >= 5 in <= 900 s); "
-                  f"random search {front.get('random_search', {}).get('candidates')} candidates beside it")
-            for p, r in zip(front["front"], front.get("random_search", {}).get("points", [{}] * a.front)):
-                tuned = (f"rms_error {p['rms_error']:.4g} worst peak {p['peak_torque_worst']:.4g}" if p.get("gains")
-                         else "no design")
-                rs = (f"rms_error {r['rms_error']:.4g} worst peak {r['peak_torque_worst']:.4g}" if r.get("gains")
-                      else "no design")
-                print(f"  peak <= {p['peak_torque_max']:8.4g}: tuned {tuned}; random search {rs}")
+    # The runs stay in results/tune/: the report draws the front from two_link_front/front.json.
+    runs = REPO / "results" / "tune"
+    if "goal" in a.parts:
+        wall = _cli(["tune", "+experiment=two_link", f"tune.peak_torque_max={limit}"], runs / "two_link_goal")
+        rec = json.loads((runs / "two_link_goal" / "tune.json").read_text())
+        tuned = rec.get("tuned")
+        goal = {"wall_s": wall, "evaluations": rec["training"]["evaluations"], "tuned": tuned,
+                "initial": rec.get("initial")}
+        if tuned:
+            g = [tuned["gains"][k] for k in GAIN_NAMES]
+            free, sat = tuned["heldout"], _heldout([f"plant.torque_limit={limit}"], {"paper": paper, "tuned": g})
+            kept = (sat["paper"]["rms_error"] - sat["tuned"]["rms_error"]) / (base["rms_error"] - free["rms_error"])
+            goal |= {"reduction": base["rms_error"] / free["rms_error"], "saturated": sat,
+                     "reduction_saturated": sat["paper"]["rms_error"] / sat["tuned"]["rms_error"],
+                     "reduction_kept": kept}
+            print(f"\ntuned with peak torque <= {limit:.4g} Nm: {wall:.0f} s (target <= 300 s), "
+                  f"{goal['evaluations']} evaluations; held out: mean RMS error {free['rms_error']:.4g} rad, "
+                  f"{goal['reduction']:.2f}x lower than the paper gains' (target >= 3x); worst peak torque "
+                  f"{free['peak_torque_worst']:.4g} Nm ({'within' if free['peak_torque_worst'] <= limit else 'OVER'} "
+                  f"the limit), mean RMS torque {free['rms_torque']:.4g} Nm")
+            print(f"the limit in the plant (plant.torque_limit={limit:.4g}): RMS error paper {sat['paper']['rms_error']:.4g}, "
+                  f"tuned {sat['tuned']['rms_error']:.4g} ({goal['reduction_saturated']:.2f}x); the tuned design keeps "
+                  f"{100 * kept:.1f} % of its error reduction (target >= 90 %), saturated "
+                  f"{100 * sat['tuned']['saturated_fraction']:.2f} % of the time")
+        else:
+            print(f"\nno tuned design met the goal: {rec.get('no_design')} ({wall:.0f} s)")
+        out["goal"] = goal
+    if "front" in a.parts:
+        args = ["tune", "+experiment=two_link", f"tune.front={a.front}", "tune.random_search=true"]
+        if a.front_steps:
+            args.append(f"tune.front_steps={a.front_steps}")
+        wall = _cli(args, runs / "two_link_front")
+        front = json.loads((runs / "two_link_front" / "front.json").read_text())
+        out["front"] = {"wall_s": wall, **front}
+        made = sum(p.get("gains") is not None for p in front["front"])
+        print(f"\nfront: {made} of {a.front} points with a design in {wall:.0f} s (target >= 5 in <= 900 s); "
+              f"random search {front.get('random_search', {}).get('candidates')} candidates beside it")
+        for p, r in zip(front["front"], front.get("random_search", {}).get("points", [{}] * a.front)):
+            tuned = (f"rms_error {p['rms_error']:.4g} worst peak {p['peak_torque_worst']:.4g}" if p.get("gains")
+                     else "no design")
+            rs = (f"rms_error {r['rms_error']:.4g} worst peak {r['peak_torque_worst']:.4g}" if r.get("gains")
+                  else "no design")
+            print(f"  peak <= {p['peak_torque_max']:8.4g}: tuned {tuned}; random search {rs}")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1, default=float))
 

@@ -84,6 +84,22 @@ def configure(*, devices: int | None = None, x64: bool = True, cache_dir: str | 
     # jobs, sweep.distributed, the CLI beside a notebook) can read one half-written: a crash in
     # deserialisation, not an error. Our programs are 0.1-1 MB; 2 GiB keeps thousands.
     jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+    _backfill_access_times(Path(jax.config.jax_compilation_cache_dir or cache_dir))
+
+
+def _backfill_access_times(path: Path) -> None:
+    """The LRU cache reads every entry's ``KEY-atime`` file before each write and fails the write
+    (a warning; the program is then never kept) if one is missing, as in a directory filled
+    without the size limit (older fjtune, plain JAX): give those entries their file's mtime."""
+    if not path.is_dir():
+        return
+    for entry in path.glob("*-cache"):
+        atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+        if not atime.exists():
+            try:
+                atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+            except OSError:  # a read-only or vanished entry: JAX will say so if it matters
+                pass
 
 
 def float64_scope(dtype):

@@ -252,3 +252,19 @@ def test_simulate_metrics_json_keeps_only_what_the_run_used(tmp_path):
     direct = fjtune.simulate(fjtune.load("two_link", SHORT, "gains.scale=2"), fjtune.load(
         "two_link", SHORT, "gains.scale=2").batch(2 * jax.device_count()))
     assert m["rms_error"] == float(direct.metrics["rms_error"][0])
+
+
+def test_the_compilation_cache_is_locked_and_takes_a_directory_filled_without_the_lock(tmp_path):
+    """configure() turns on JAX's locked LRU cache; an entry written without it (no access-time
+    file, which the LRU cache needs before every write) is given one, so new programs are still
+    kept: a fresh process writes its program and warns of nothing."""
+    old = tmp_path / "jit_old-0123-cache"
+    old.write_bytes(b"an entry written without the size limit")
+    code = (f"import warnings; warnings.simplefilter('error')\nimport fjtune; fjtune.configure(cache_dir={str(tmp_path)!r})\n"
+            "import jax, jax.numpy as jnp\njax.config.update('jax_persistent_cache_min_compile_time_secs', 0)\n"
+            "assert jax.config.jax_compilation_cache_max_size > 0\nprint(float(jax.jit(lambda x: jnp.cos(x) * 3)(jnp.ones(5)).sum()))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    assert float(p.stdout) == pytest.approx(15 * np.cos(1.0))
+    assert (tmp_path / "jit_old-0123-atime").exists()
+    assert any(f.name.startswith("jit__lambda-") and f.name.endswith("-cache") for f in tmp_path.iterdir())

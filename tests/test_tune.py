@@ -217,3 +217,29 @@ def test_cli_writes_tune_json(tmp_path, monkeypatch):
     assert len(data["training"]["cost"]) == 2
     for f in ("tune_cost.png", "tune_closed_loops.png", "history.npz"):
         assert (out / f).stat().st_size > 0
+
+
+def test_cli_front_holds_each_limit_beside_random_search_and_the_report_draws_it(tmp_path, monkeypatch):
+    """tune.front=2: two tunings at two peak-torque limits, each point's design within its limit on
+    every held-out draw (or no design, said why); random search at the same budget in forward
+    runs; the report's front section draws the stored run and quotes its numbers."""
+    from fjtune.report import curated, readme
+
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    out = tmp_path / curated.FRONT_RUN
+    main(["tune", *SHORT, "tune.front=2", "tune.front_steps=2", "tune.random_search=true", f"tune.train_seeds={TRAIN}",
+          "tune.heldout_seeds=4", f"hydra.run.dir={out}"])
+    data = json.loads((out / "front.json").read_text())
+    assert len(data["front"]) == 2 and data["limits"][0] > data["limits"][1]  # loosest first
+    for p in data["front"]:
+        assert (p["peak_torque_worst"] <= p["peak_torque_max"]) if p["gains"] else p["no_design"]
+    steps = sum(p["evaluations"] for p in data["front"])
+    assert data["random_search"]["candidates"] == steps * (1 + len(GAIN_NAMES))
+    for p in data["random_search"]["points"]:
+        assert p["gains"] is None or p["peak_torque_worst"] <= p["peak_torque_max"]
+    assert (out / "front.png").stat().st_size > 0 and (out / "front.csv").read_text().startswith("design,")
+    facts = curated.front_section(tmp_path, tmp_path / "figures")
+    assert (tmp_path / "figures" / "two_link_front.png").stat().st_size > 0
+    text = "\n".join(readme._front(facts))
+    assert "figures/two_link_front.png" in text and readme._g(data["start"]["rms_error"]) in text
+    assert "Not in this report" in "\n".join(readme._front(curated.front_section(tmp_path / "none", tmp_path)))

@@ -35,6 +35,7 @@ from ..study.theory_columns import THEORY_COLUMNS, theory_columns
 from ..theory import CONSTANT_NAMES, bounds_from_config, certify
 from ..theory.certificate import constants_of, mode_point
 from . import sweep_figures, theory_figures
+from .tune_figures import trade_off_front
 from .panels import paper_panels
 from .readme import readme
 
@@ -44,6 +45,11 @@ EXAMPLES = ("single_link", "two_link")
 DELTA_MODES = ("tight", "printed")
 MAP_KEYS = ("gains.k2", "gains.k4")
 DPI = 90  # the report is committed: small PNGs
+# The trade-off front takes 10-15 min on two cores, more than the rest of the report: it is its
+# own run, kept under results/ (FRONT_COMMAND), and the report draws and describes what it wrote.
+FRONT_RUN = Path("tune") / "two_link_front"
+FRONT_COMMAND = ("python -m fjtune tune +experiment=two_link tune.front=5 tune.random_search=true "
+                 f"hydra.run.dir=results/{FRONT_RUN.as_posix()}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,6 +254,21 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     return facts
 
 
+def front_section(out: Path, figdir: Path) -> dict:
+    """two_link's trade-off front (held-out RMS error against worst peak torque, random search
+    beside it) from the stored ``tune.front`` run (:data:`FRONT_COMMAND`); ``{"command": ...}``
+    alone when that run is not there."""
+    path = out / FRONT_RUN / "front.json"
+    if not path.exists():
+        return {"command": FRONT_COMMAND, "path": None}
+    import json
+
+    front = json.loads(path.read_text())
+    save_figure(trade_off_front(front, "two_link: held-out RMS error against worst peak torque"),
+                figdir / "two_link_front.png", dpi=DPI)
+    return {"command": FRONT_COMMAND, "path": str(FRONT_RUN / "front.json"), **front}
+
+
 def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CASES,
                  examples: tuple[str, ...] = EXAMPLES, overrides: tuple[str, ...] = ()) -> dict:
     """Write the report under ``out``; ``overrides`` go to every composed config (tests: a short t_end)."""
@@ -263,6 +284,7 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
         if sizes.certified:
             studies["certified"] = certified_studies(ex, sizes, overrides, out / "runs" / "store")
         facts["examples"][ex] = example_report(ex, studies, figdir, tabdir)
+    facts["front"] = front_section(out, figdir)
     facts["seconds"] = time.perf_counter() - start
     facts["sizes"] = dataclasses.asdict(sizes)
     facts["overrides"] = list(overrides)

@@ -90,4 +90,29 @@ def readme(f: dict) -> str:
                   f"{mc['samples']} random plants at the paper's gains: {mc['failed']} failed; ultimate bound "
                   f"median {_g(mc['ub_median'])} rad, p95 {_g(mc['ub_p95'])} rad — measured bounds are small and "
                   f"finite although the theorem certifies nothing here.", ""]
+    lines += _front(f.get("front"))
     return "\n".join(lines)
+
+
+def _front(fr: dict | None) -> list[str]:
+    """The trade-off front's section: drawn from its own run, or the command that makes it."""
+    if not fr:
+        return []
+    head = ["## two_link: the trade-off front", ""]
+    if not fr.get("path"):
+        return head + [f"Not in this report: its run (10-15 min) is `{fr['command']}`; rerun the report after it.", ""]
+    pts = [p for p in fr["front"] if p.get("gains")]
+    rs = [p for p in fr.get("random_search", {}).get("points", []) if p.get("gains")]
+    s = fr["start"]
+    text = (f"Held-out RMS error against the worst held-out peak torque ({len(pts)} of {len(fr['front'])} limits "
+            f"with a design that meets its limit on every held-out draw; `{fr['command']}`, read from `{fr['path']}`). "
+            f"The paper's gains: RMS error {_g(s['rms_error'])} rad at worst peak {_g(s['peak_torque_worst'])} Nm")
+    if pts:
+        best = min(pts, key=lambda p: p["rms_error"])
+        tight = min(pts, key=lambda p: p["peak_torque_max"])
+        text += (f"; the tuned front reaches {_g(best['rms_error'])} rad at {_g(best['peak_torque_worst'])} Nm and, "
+                 f"at the tightest limit met ({_g(tight['peak_torque_max'])} Nm), {_g(tight['rms_error'])} rad")
+    if rs:
+        text += (f"; random search at the same budget ({fr['random_search']['candidates']} candidates) meets "
+                 f"{len(rs)} of the limits, best {_g(min(p['rms_error'] for p in rs))} rad")
+    return head + ["![two_link front](figures/two_link_front.png)", "", text + ".", ""]
