@@ -44,7 +44,9 @@ def sweep(a, run: str) -> tuple[float, dict]:
         spec = SPECS[a.spec](a)
         cmd = [sys.executable, "-m", "fjtune", "sweep", "+experiment=two_link", *spec, f"sim.t_end={a.t_end}",
                f"sweep.store={Path(tmp) / 'store'}", f"hydra.run.dir={out}", "sim.progress=false"]
-        env = dict(os.environ)
+        # Every run compiles from scratch (its own empty JAX cache): a run after another would
+        # otherwise load the programs they share, and the comparison would be of caches.
+        env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(Path(tmp) / "jax")}
         if run == "baseline":
             cwd, env["PYTHONPATH"] = checkout(), str(checkout())
         else:
@@ -68,11 +70,12 @@ def main() -> None:
     print(f"# fjtune sweep benchmark ({a.spec}): {platform.processor() or platform.machine()}, "
           f"{len(os.sched_getaffinity(0))} cores, {time.strftime('%Y-%m-%d %H:%M')}; baseline = commit {COMMIT}",
           flush=True)
-    rows = {}
+    rows, runs = {}, {}  # wall time; the engine's time less compiling
     for run in a.runs:
         wall, rec = sweep(a, run)
         t, s = rec["timings"], rec["summary"]
         rows[run] = wall
+        runs[run] = t["engine_s"] - t["engine_compile_s"]
         print(f"\n{run}: {rec['samples']} samples, {a.t_end:g} s, {rec['devices']} {rec['backend']} device(s), "
               f"chunks of {rec['chunks']['size']}")
         print(f"  wall {wall:.1f} s (command line to every file written); verb {t['total_s']:.1f} s; engine "
@@ -85,7 +88,8 @@ def main() -> None:
     for run, wall in rows.items():
         print(f"{run:<12} {wall:>7.1f}  {rows[a.runs[0]] / wall:.2f}x")
     if "today" in rows and "unverified" in rows:
-        print(f"verification costs {rows['today'] / rows['unverified']:.2f}x the unverified sweep")
+        print(f"verification costs {rows['today'] / rows['unverified']:.2f}x the unverified sweep's wall time, "
+              f"{runs['today'] / runs['unverified']:.2f}x its engine time less compiling")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Verdicts that do not depend on the step (issue 9's targets), measured.
 
-    python benchmarks/verdicts.py [--t-end 20]
+    python benchmarks/verdicts.py [--t-end 20] [--parts 1 2]
 
 1. The three high-gain rows: two_link with all six gains x 64, single_link x 32, and single_link
    at the smallest gains Theorem 3.1 certifies (tight deltas). At the defaults (``sim.dt=auto``,
@@ -43,12 +43,13 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-end", type=float, default=20.0)
+    ap.add_argument("--parts", nargs="*", type=int, default=[1, 2], choices=[1, 2])
     a = ap.parse_args()
     print(f"# fjtune verdicts benchmark: {platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d %H:%M')},"
           f" {a.t_end:g} s")
     print(f"{'row':<32}{'defaults':>12}{'bound':>12}{'dt':>10}{'margin':>8}{'small-step bound':>18}{'rel diff':>10}"
           f"{'dt=1ms':>12}{'margin':>8}")
-    for label, (name, ov) in ROWS.items():
+    for label, (name, ov) in (ROWS.items() if 1 in a.parts else ()):
         p = fjtune.load(name, *ov, f"sim.t_end={a.t_end}")
         auto = simulate(p, step=dataclasses.replace(p.step, auto=True, verify=True)).metrics
         fine_dt = float(auto["dt"][0]) / 16
@@ -59,11 +60,11 @@ def main() -> None:
               f"{auto['dt'][0]:>10.3g}{auto['step_margin'][0]:>8.2f}{fine['ultimate_bound'][0]:>18.4g}{rel:>10.2g}"
               f"{Status(int(fixed['status'][0])).label:>12}{fixed['step_margin'][0]:>8.2f}", flush=True)
     print(f"\n{'case':<22}{'max |q1 - ref|':>16}{'auto dt':>10}{'auto s':>8}{'fixed 1ms s':>13}")
-    for name, stem in CASES.items():
+    for name, stem in (CASES.items() if 2 in a.parts else ()):
         ref = np.load(REPO / "tests" / "data" / f"{stem}.npz")
         p = fjtune.load(name)
-        simulate(p, step=StepControl(auto=True))  # compile both programs first
-        simulate(p, step=StepControl(auto=False))
+        simulate(p, trajectories=True, step=StepControl(auto=True))  # compile both programs first
+        simulate(p, trajectories=True, step=StepControl(auto=False))
         t0 = time.perf_counter()
         res = simulate(p, trajectories=True, step=StepControl(auto=True))
         t_auto = time.perf_counter() - t0

@@ -115,3 +115,38 @@ def float64_scope(dtype):
     if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:
         return jax.enable_x64(True)
     return contextlib.nullcontext()
+
+
+_MAPS = Path("/proc/self/maps")
+_MAP_LIMIT = Path("/proc/sys/vm/max_map_count")
+
+
+def map_share() -> float:
+    """This process's memory maps as a share of the kernel's limit (0 where there is no such
+    limit to read: not Linux)."""
+    try:
+        with _MAPS.open() as f:
+            return sum(1 for _ in f) / int(_MAP_LIMIT.read_text())
+    except (OSError, ValueError):
+        return 0.0
+
+
+def release_programs_if_crowded(share: float = 1 / 3) -> bool:
+    """Drop JAX's loaded programs (``jax.clear_caches()``) once this process holds more than
+    ``share`` of Linux's memory-map limit; True if it did.
+
+    XLA:CPU maps every kernel of every loaded program on its own (~150 kernels per closed loop),
+    and JAX keeps every program it compiled loaded. A long job that compiles many (a tuning front,
+    the report, a test suite) passes vm.max_map_count (65,530 by default) and the next compile
+    fails inside LLVM ("Cannot allocate memory", then SIGSEGV). Called between runs by the
+    engine; a later call reloads what it needs from the persistent cache or compiles it again.
+    """
+    if map_share() <= share:
+        return False
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    return True

@@ -16,6 +16,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -268,3 +269,18 @@ def test_the_compilation_cache_is_locked_and_takes_a_directory_filled_without_th
     assert float(p.stdout) == pytest.approx(15 * np.cos(1.0))
     assert (tmp_path / "jit_old-0123-atime").exists()
     assert any(f.name.startswith("jit__lambda-") and f.name.endswith("-cache") for f in tmp_path.iterdir())
+
+
+def test_programs_are_released_when_the_process_nears_the_map_limit():
+    """release_programs_if_crowded drops JAX's loaded programs only past its share of the
+    memory-map limit, and a dropped program runs again (recompiled) with the same result."""
+    from fjtune.runtime import map_share, release_programs_if_crowded
+
+    share = map_share()
+    assert 0 < share < 1  # Linux: /proc/self/maps against vm.max_map_count
+    f = jax.jit(lambda x: jnp.sin(x) * 2)
+    y = np.asarray(f(jnp.arange(3.0)))
+    assert f._cache_size() == 1
+    assert not release_programs_if_crowded(share=1.0) and f._cache_size() == 1
+    assert release_programs_if_crowded(share=0.0) and f._cache_size() == 0
+    np.testing.assert_array_equal(np.asarray(f(jnp.arange(3.0))), y)

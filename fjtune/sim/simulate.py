@@ -29,7 +29,7 @@ import numpy as np
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from ..runtime import float64_scope
+from ..runtime import float64_scope, release_programs_if_crowded
 from . import forward, shard, stability, verify
 from .closed_loop import ClosedLoop
 from .configured import Problem
@@ -130,6 +130,7 @@ class Engine:
     def run(self, params: SimParams, dt: float, *, save: bool = False, jac_points: int = 0):
         """Every member of ``params`` at step ``dt``: (metrics (B,), trajectories (B, T, k) or
         None, Jacobians (points, B, S, S) or None), in the members' order."""
+        release_programs_if_crowded()  # before this run compiles: a long job's programs pile up
         st = self.stepper(dt)
         stride = st.settings.save_stride if save else 0
         order, chunks = self._chunks(params, st, save)

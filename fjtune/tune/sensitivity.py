@@ -21,6 +21,7 @@ from jaxtyping import Array, Bool, Float
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
+from ..runtime import release_programs_if_crowded
 from ..sim import forward, shard, tangent
 from ..sim.closed_loop import ClosedLoop
 from ..sim.problem import SimParams, SimSettings, batch_size, padded_chunks
@@ -122,6 +123,7 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
         chunks.append((m, placed, rows, None if idx is None else shard.place(idx)[0], bool(np.all(k == k[0]))))
 
     def evaluate(theta) -> Sensitivity:
+        release_programs_if_crowded()
         theta = jnp.asarray(theta, jnp.float64)
         parts = [jax.tree.map(lambda a: np.asarray(a)[:m], shard.fetch(batch(stepper, c, rows, idx, theta, shared, free)))
                  for m, c, rows, idx, shared in chunks]

@@ -1,0 +1,3 @@
+- +experiment=two_link
+- tune.peak_torque_max=69.6207626616837
+- sim.progress=false
