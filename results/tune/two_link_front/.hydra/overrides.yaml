@@ -1,4 +1,0 @@
-- +experiment=two_link
-- tune.front=5
-- tune.random_search=true
-- sim.progress=false
