@@ -15,6 +15,7 @@ them; chunks are stored (``sweep.store``) and reused on rerun.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from pathlib import Path
@@ -261,8 +262,6 @@ def front_section(out: Path, figdir: Path) -> dict:
     path = out / FRONT_RUN / "front.json"
     if not path.exists():
         return {"command": FRONT_COMMAND, "path": None}
-    import json
-
     front = json.loads(path.read_text())
     save_figure(trade_off_front(front, "two_link: held-out RMS error against worst peak torque"),
                 figdir / "two_link_front.png", dpi=DPI)

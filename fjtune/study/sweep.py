@@ -131,9 +131,8 @@ def compute_samples(cfg: Config, job: Prepared, ids: np.ndarray, timings: dict) 
     with measured(timings, "engine_s", "engine_compile_s"):
         res = simulate(job.robot, params, controller=job.controller, settings=job.settings, step=job.step,
                        chunk_size=job.chunk_size, dtype=dtype)
-    got = {"gains": np.asarray(params.gains), **drawn_numbers(engine_numbers(job.base), params),
-           **{m: res.metrics[m] for m in RESULT_NAMES}}
-    return got
+    return {"gains": np.asarray(params.gains), **drawn_numbers(engine_numbers(job.base), params),
+            **{m: res.metrics[m] for m in RESULT_NAMES}}
 
 
 def stored(job: Prepared, ks: list[int]) -> tuple[dict[int, dict], list[int]]:
