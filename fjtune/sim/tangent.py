@@ -96,11 +96,13 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
     core_like = jax.eval_shape(lambda: dataclasses.replace(stepper.init(c0, ref0), buf=None))
     tcore = _split(dataclasses.replace(tcarry, buf=None))[0]
 
+    # The windows a step reads are fetched at the end of the step before (after the writes) and
+    # carried: read inside the step, the primal buffer's reads feeding only tangents would not
+    # be ordered before its in-place write, and XLA would copy the whole buffer every step.
+    fetch = lambda carry, tbuf: (stepper.windows(c0, carry.buf, carry.k), stepper.windows(c0, tbuf, carry.k))
+
     def step(state, refs):
-        carry, tcore, tbuf = state
-        k = carry.k
-        wins = stepper.windows(c0, carry.buf, k)
-        twins = stepper.windows(c0, tbuf, k)  # (m, 6n, B) per slot
+        carry, tcore, tbuf, wins, twins = state  # twins: (m, 6n, B) per slot
         core = dataclasses.replace(carry, buf=None)
         creals, cothers = _split(core)
 
@@ -111,8 +113,9 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
 
         (nr, row), (tnr, trow), no = push(f, (creals, wins, theta))(tcore, twins, basis)
         new = _join(core_like, nr, no)
-        return (dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row)), tnr,
-                delay.push_row(tbuf, new.k, trow)), None
+        carry = dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row))
+        tbuf = delay.push_row(tbuf, new.k, trow)
+        return (carry, tnr, tbuf) + fetch(carry, tbuf), None
 
     def advance(state, steps: int, index):
         carry = state[0]
@@ -122,7 +125,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
         return lax.scan(step, (carry,) + state[1:], refs)[0], None
 
     length = scan.chunk_length(n_steps)
-    (carry, tcore, _), _ = scan.drive((carry, tcore, tbuf), n_steps, length, advance)
+    (carry, tcore, *_), _ = scan.drive((carry, tcore, tbuf) + fetch(carry, tbuf), n_steps, length, advance)
     core = dataclasses.replace(carry, buf=None)
     zeros = [jnp.zeros_like(a) for a in _split(core)[1]]  # the tangents of what has none
     tacc = jax.vmap(lambda t: _join(core_like, t, zeros).acc)(tcore)
