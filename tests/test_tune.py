@@ -104,6 +104,56 @@ def test_projection_keeps_the_box_and_plateau_stops():
     assert d.stopped_early and len(d.costs) < 50
 
 
+def test_reset_after_a_penalty_spike_descends_as_a_fresh_optimiser_would():
+    """One huge gradient (a penalty switching on) fills Adam's moments: without a restart the
+    iterates keep moving along the spike for many steps; with ``reset`` after the spike and
+    after the next evaluation, the rest of the run is exactly a fresh Adam from that point."""
+    target = np.array([1.0, -0.5])
+
+    def make():
+        calls = []
+
+        def evaluate(theta):
+            calls.append(1)
+            g = 2 * (np.asarray(theta) - target)
+            if len(calls) == 3:
+                g = g + np.array([-1e4, 0.0])  # the spike
+            return float(np.sum((np.asarray(theta) - target) ** 2)), g
+
+        return evaluate, calls
+
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    opt = optimizer("adam", 0.1)
+    ev, _ = make()
+    plain = descend(ev, np.zeros(2), box, opt, steps=30, patience=100)
+    ev, calls = make()
+    reset = descend(ev, np.zeros(2), box, opt, steps=30, patience=100, reset=lambda: len(calls) in (3, 4))
+    assert reset.resets == 2 and plain.resets == 0
+    # From the 4th iterate on (restarted after its evaluation) the run is a fresh Adam from there.
+    fresh = descend(lambda th: (float(np.sum((np.asarray(th) - target) ** 2)), 2 * (np.asarray(th) - target)),
+                    reset.thetas[3], box, opt, steps=27, patience=100)
+    np.testing.assert_allclose(reset.thetas[3:], fresh.thetas, rtol=0, atol=1e-12)
+    # ... which gets far closer to the minimum than the run whose moments kept the spike.
+    assert reset.cost < 0.05 * plain.cost
+
+
+def test_augmented_lagrangian_reports_when_its_form_changes():
+    from fjtune.tune.goals import AugmentedLagrangian
+
+    al = AugmentedLagrangian(rho=10.0, every=3)
+    grad = {"peak_torque_max": np.ones(2)}
+    seq = []
+    for g in (-0.5, -0.4, 0.2, 0.3, -0.2):  # on at the 3rd; the multiplier update at the 3rd observe
+        al.penalty({"peak_torque_max": g}, grad)
+        al.observe({"peak_torque_max": g})
+        seq.append(al.changed())
+    assert seq[:2] == [False, False]
+    assert seq[2]  # the term switched on (and the multiplier moved)
+    assert not seq[3]  # still on, nothing updated
+    assert al.lam["peak_torque_max"] == pytest.approx(max(0.0, 10.0 * 0.2))
+    assert seq[4] == (al.lam["peak_torque_max"] / al.rho - 0.2 <= 0)  # off again unless the multiplier holds it on
+
+
 # ---- objective ---------------------------------------------------------------------------
 
 

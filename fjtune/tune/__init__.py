@@ -10,6 +10,7 @@ of :mod:`.loop`. ``python -m fjtune tune`` (``fjtune.verbs.tune``) adds the held
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 
 import jax.numpy as jnp
@@ -135,12 +136,21 @@ def tune(
         pen, dpen = al.penalty(g, dg)
         al.observe(g)
         history.append(_entry(value, g, s, info, batch=state["round"]))
-        return float(value) + pen, np.asarray(grad) + dpen
+        state["lagrangian"] = float(value) + pen
+        return state["lagrangian"], np.asarray(grad) + dpen
+
+    def score() -> float:
+        """What the plateau test judges: the objective of feasible iterates once one is found
+        (an infeasible one never counts as progress), the Lagrangian until then."""
+        h = history[-1]
+        if h["feasible"]:
+            return h["cost"]
+        return math.inf if any(e["feasible"] for e in history) else state["lagrangian"]
 
     patience = config.steps if adversary is not None else config.patience  # batches' costs are not comparable
     descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=patience,
                       min_delta=config.min_delta, progress=progress,
-                      describe=lambda th: gains_text(space.gains(th)))
+                      describe=lambda th: gains_text(space.gains(th)), reset=al.changed, score=score)
     ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"]) and h["batch"] == state["round"]]
     candidates = sorted(ok, key=lambda i: history[i]["cost"])
     result = TuneResult(gains=None, start=space.start, space=space, objective=obj, descent=descent, goals=goals,

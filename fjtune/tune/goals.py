@@ -113,11 +113,13 @@ class AugmentedLagrangian:
     _count: int = 0
     _last_violation: float = math.inf
     _worst: float = 0.0
+    _active: frozenset = frozenset()  # goals whose penalty term was on at the last evaluation
+    _changed: bool = False  # the penalty switched a term on or off, or the multipliers moved
 
     def penalty(self, g: dict, grad: dict) -> tuple[float, np.ndarray | float]:
         """(the penalty terms of L, their gradient); the failure rate's g has no gradient and
         enters only through feasibility."""
-        value, gradient = 0.0, 0.0
+        value, gradient, on = 0.0, 0.0, set()
         for k, gk in g.items():
             if k == "failure_rate_max" or not math.isfinite(gk):
                 continue
@@ -125,7 +127,16 @@ class AugmentedLagrangian:
             active = max(0.0, lam / self.rho + gk)
             value += 0.5 * self.rho * active**2 - lam**2 / (2 * self.rho)
             gradient = gradient + self.rho * active * grad[k]
+            if active > 0:
+                on.add(k)
+        self._changed = frozenset(on) != self._active
+        self._active = frozenset(on)
         return value, gradient
+
+    def changed(self) -> bool:
+        """Whether L changed form at the last evaluation (a term switched on or off, or the
+        multipliers and rho were updated): the moment to restart an adaptive optimiser."""
+        return self._changed
 
     def observe(self, g: dict) -> None:
         """Count an evaluation; every ``every`` of them update the multipliers and rho."""
@@ -134,11 +145,13 @@ class AugmentedLagrangian:
         self._count += 1
         if self._count % self.every:
             return
+        before = (dict(self.lam), self.rho)
         for k, gk in g.items():
             if k != "failure_rate_max" and math.isfinite(gk):
                 self.lam[k] = max(0.0, self.lam.get(k, 0.0) + self.rho * gk)
         if self._worst > 0.5 * self._last_violation:
             self.rho = min(self.rho * self.growth, self.rho_max)
+        self._changed |= (dict(self.lam), self.rho) != before
         self._last_violation, self._worst = self._worst, 0.0
 
 

@@ -4,6 +4,12 @@ The parameters live in a box (log-gain bounds); after every update they are proj
 onto it. ``optax.apply_if_finite`` turns a step whose gradient is not finite into no step at
 all (counted in its state); a non-finite cost marks the gradient non-finite, so that a nan
 cost with a finite gradient is skipped too.
+
+When the function being descended changes under the optimiser (an augmented Lagrangian's
+penalty switching on or off, its multipliers moving), the caller's ``reset`` restarts the
+optimiser's state: an adaptive method's moments, filled by one penalty spike, would otherwise
+keep pushing along the spike for tens of steps while damping the cost's own gradient. The
+plateau test may judge a ``score`` other than the cost (the objective of feasible iterates).
 """
 
 from __future__ import annotations
@@ -67,6 +73,7 @@ class Descent:
     thetas: Float[np.ndarray, "K m"]
     skipped: int  # steps apply_if_finite rejected
     stopped_early: bool
+    resets: int = 0  # optimiser restarts asked for by ``reset``
 
 
 def descend(
@@ -80,11 +87,14 @@ def descend(
     min_delta: float = 1e-3,
     progress: bool = False,
     describe: Callable[[np.ndarray], str] = lambda th: "",
+    reset: Callable[[], bool] | None = None,
+    score: Callable[[], float] | None = None,
 ) -> Descent:
     """Up to ``steps`` evaluations of ``evaluate(theta) -> (cost, grad)``, an update after each.
 
-    Stops early once the best cost has not improved by ``min_delta`` times its magnitude for
-    ``patience`` evaluations in a row.
+    Stops early once the best ``score()`` (default: the cost) has not improved by ``min_delta``
+    times its magnitude for ``patience`` evaluations in a row. ``reset()``, asked after each
+    evaluation: True restarts the optimiser's state before the update (counted in ``resets``).
     """
     check_budget(steps, patience, min_delta)
     lower, upper = (jnp.asarray(b) for b in box)
@@ -99,6 +109,7 @@ def descend(
     state = opt.init(theta)
     costs, thetas = [], []
     best, best_step, since = math.inf, -1, 0
+    best_score, resets, skipped = math.inf, 0, 0
     bar = range(steps)
     if progress:
         from tqdm.auto import tqdm
@@ -109,20 +120,26 @@ def descend(
         cost = float(cost)
         costs.append(cost)
         thetas.append(np.asarray(theta))
-        improved = cost < best - min_delta * abs(best) if math.isfinite(best) else cost < best
+        value = cost if score is None else float(score())
+        improved = value < best_score - min_delta * abs(best_score) if math.isfinite(best_score) else value < best_score
         since = 0 if improved else since + 1
+        best_score = min(best_score, value)
         if cost < best:
             best, best_step = cost, k
         if progress:
             bar.set_postfix_str(f"cost={cost:.4g} best={best:.4g} {describe(np.asarray(theta))}")
         if since >= patience or k == steps - 1:
             break
+        if reset is not None and reset():
+            skipped += int(state.total_notfinite)
+            state, resets = opt.init(theta), resets + 1
         theta, state = update(theta, state, cost, jnp.asarray(grad))
     stopped = len(costs) < steps
     if progress:
         bar.close()
-    skipped = int(state.total_notfinite)
+    skipped += int(state.total_notfinite)
     if best_step < 0:  # every cost non-finite: report the start
         best_step = 0
     return Descent(theta=thetas[best_step], cost=costs[best_step], best_step=best_step,
-                   costs=np.asarray(costs), thetas=np.stack(thetas), skipped=skipped, stopped_early=stopped)
+                   costs=np.asarray(costs), thetas=np.stack(thetas), skipped=skipped, stopped_early=stopped,
+                   resets=resets)

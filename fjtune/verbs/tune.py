@@ -185,7 +185,7 @@ def main(cfg: Config, outdir: Path) -> dict | float:
         "training": {"initial_cost": h[0]["cost"], "best_cost": h[res.candidates[0]]["cost"] if res.candidates else None,
                      "best_step": res.candidates[0] if res.candidates else None,
                      "evaluations": len(h), "skipped": d.skipped, "stopped_early": d.stopped_early,
-                     "cost": [e["cost"] for e in h], "lagrangian": d.costs, "feasible": [e["feasible"] for e in h],
+                     "optimizer_resets": d.resets, "cost": [e["cost"] for e in h], "lagrangian": d.costs, "feasible": [e["feasible"] for e in h],
                      "step": [e["dt"] for e in h], "numerical_failures": [e["numerical_failures"] for e in h],
                      "failures": [e["failures"] for e in h], "objective": dataclasses.asdict(res.objective),
                      "train_ids": [0, t.train_seeds], "heldout_ids": [t.heldout_start, t.heldout_start + t.heldout_seeds],
@@ -300,7 +300,8 @@ def summary(name: str, out: dict, start, tuned) -> str:
     """tune.json's numbers as the text the verb prints."""
     tr = out["training"]
     best = "none met the goals" if tr["best_cost"] is None else f"{tr['best_cost']:.4g} (step {tr['best_step']})"
-    lines = [f"{name}: {tr['evaluations']} evaluations ({tr['skipped']} skipped"
+    resets = f", {tr['optimizer_resets']} optimiser restarts" if tr.get("optimizer_resets") else ""
+    lines = [f"{name}: {tr['evaluations']} evaluations ({tr['skipped']} skipped{resets}"
              f"{', stopped early' if tr['stopped_early'] else ''}), training cost {tr['initial_cost']:.4g} -> {best}",
              f"  initial: {gains_text(start)}"]
     if tuned is None:
