@@ -73,14 +73,18 @@ def test_a_growing_mode_limits_the_step_only_through_its_oscillation():
     np.testing.assert_allclose(h[1], min(2 * np.sqrt(2) / 100, stability.boundary_radius(np.array([np.pi]))[0] / 10))
 
 
-def test_step_for_picks_the_largest_step_dividing_the_grid():
-    stable = np.array([np.inf, 1e-3, 3.1e-4, 1e-5])
+def test_step_for_picks_the_largest_step_on_the_ladder_of_halvings():
+    stable = np.array([np.inf, 1e-3, 3.1e-4, 1e-5, 2e-3])
     dt = stability.step_for(stable, 1e-3, 1e-3, 0.8)
-    np.testing.assert_allclose(dt, [1e-3, 1e-3 / 2, 1e-3 / 5, 1e-3 / 125])
-    assert np.all(np.abs(1e-3 / dt - np.round(1e-3 / dt)) < 1e-9)  # each divides the grid
+    np.testing.assert_allclose(dt, [1e-3, 1e-3 / 2, 1e-3 / 8, 1e-3 / 128, 1e-3])
+    rungs = np.log2(1e-3 / dt)
+    assert np.all(np.abs(rungs - np.round(rungs)) < 1e-9)  # accuracy step / 2^j: each divides the grid
     assert np.all((dt <= 1e-3) & ((dt <= 0.8 * stable) | ~np.isfinite(stable)))
-    coarser = 1e-3 / (np.round(1e-3 / dt) - 1).clip(1)
-    assert np.all((coarser > 0.8 * stable) | (dt == 1e-3))  # and one step coarser would not do
+    coarser = np.minimum(2 * dt, 1e-3)
+    assert np.all((coarser > 0.8 * stable) | (dt == 1e-3))  # and one rung coarser would not do
+    # An accuracy step that is not the grid: the ladder starts at the largest divisor <= dt_max.
+    dt = stability.step_for(np.array([np.inf, 1e-3]), 3e-3, 1e-2, 0.8)
+    np.testing.assert_allclose(dt, [1e-2 / 4, 1e-2 / 16])
 
 
 # ---- the closed loop's stiffness --------------------------------------------------------------

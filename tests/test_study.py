@@ -314,3 +314,18 @@ def test_another_device_count_gives_the_same_numbers_in_other_chunks(swept, tmp_
     for m in (*MEASURES, "k1", "tau1"):
         np.testing.assert_array_equal(column(sharded, m), column(single, m), err_msg=m)
     assert [r["status"] for r in sharded] == [r["status"] for r in single]
+
+
+def test_csv_text_keeps_every_rows_columns_and_round_trips_floats():
+    """A table whose rows differ in their keys (a front point with no design has a reason, not
+    numbers) gets every column; a missing cell is empty; floats read back exactly."""
+    import csv as _csv
+    import io as _io
+
+    from fjtune.study.tables import csv_text
+
+    rows = [{"design": "tuned", "rms_error": 0.1 + 0.2}, {"design": "tuned", "no_design": "none met the goals"}]
+    back = list(_csv.DictReader(_io.StringIO(csv_text(rows))))
+    assert list(back[0]) == ["design", "rms_error", "no_design"]
+    assert float(back[0]["rms_error"]) == 0.1 + 0.2 and back[0]["no_design"] == ""
+    assert back[1]["rms_error"] == "" and back[1]["no_design"] == "none met the goals"

@@ -293,3 +293,22 @@ def test_cli_front_holds_each_limit_beside_random_search_and_the_report_draws_it
     text = "\n".join(readme._front(facts))
     assert "figures/two_link_front.png" in text and readme._g(data["start"]["rms_error"]) in text
     assert "Not in this report" in "\n".join(readme._front(curated.front_section(tmp_path / "none", tmp_path)))
+
+
+def test_held_out_order_takes_the_cheapest_then_the_roomiest_candidates():
+    """Under a hard goal the held-out check gets the lowest-cost training-feasible iterates and,
+    as the fallback, those with the most slack in their tightest goal; without one, the cheapest."""
+    from fjtune.tune import TuneResult
+    from fjtune.tune.goals import Goals
+
+    g = [-0.01, -0.30, -0.02, -0.20, -0.05]  # g_peak_torque_max of evaluations 0..4 (all feasible)
+    cost = [0.5, 0.9, 0.4, 0.8, 0.6]
+    history = [{"cost": c, "g_peak_torque_max": v, "feasible": True} for c, v in zip(cost, g)]
+    candidates = sorted(range(5), key=lambda i: cost[i])  # 2, 0, 4, 3, 1
+    res = TuneResult(gains=None, start=None, space=None, objective=None, descent=None, goals=Goals(peak_torque_max=50.0),
+                     history=history, candidates=candidates)
+    assert res.held_out_order(4) == [2, 0, 1, 3]  # two cheapest, then the two roomiest left
+    assert res.held_out_order(1) == [2]
+    plain = TuneResult(gains=None, start=None, space=None, objective=None, descent=None, goals=Goals(),
+                       history=history, candidates=candidates)
+    assert plain.held_out_order(3) == [2, 0, 4]

@@ -65,7 +65,10 @@ class Sizes:
     map_points: int = 7
     map_seeds: int = 8
     montecarlo_seeds: int = 256
-    certified: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0)  # the certified design times these factors
+    # The certified design times these factors. Its gains are in the thousands: the stable step
+    # halves as they double (single_link x 4: about 16 us, 1.3M steps over 20 s), and ×8 with
+    # verification's finer re-runs took longer than all the rest of the report together.
+    certified: tuple[float, ...] = (1.0, 2.0, 4.0)
     certified_seeds: int = 8
     chunk: int = 128  # one chunk size everywhere: one compiled program per example
 

@@ -97,9 +97,15 @@ def eigenvalues(jacobians: Float[np.ndarray, "*B S S"]) -> Complex[np.ndarray, "
 
 
 def step_for(stable: Float[np.ndarray, " B"], dt_max: float, grid: float, safety: float) -> Float[np.ndarray, " B"]:
-    """The largest step grid / m (m a positive integer; grid: save_every) that is <= dt_max and
-    keeps the margin >= 1 / safety; members whose stiffness is unknown (inf) get it from dt_max."""
+    """The largest step on the ladder grid / (m0 2^j) (grid: save_every; grid / m0 the largest
+    step dividing it that is <= dt_max, the accuracy step) that keeps the margin >= 1 / safety;
+    members whose stiffness is unknown (inf) get the accuracy step.
+
+    A ladder of halvings, not every divisor of the grid: each distinct step is a compiled
+    program and a group of its own, and members within a factor of 2 of each other's stiffness
+    then share one (at most 2x the steps a member strictly needs); refinement by 4 stays on it."""
     stable = np.asarray(stable, float)
-    limit = np.minimum(dt_max, np.where(np.isfinite(stable), safety * stable, np.inf))
-    m = np.maximum(1, np.ceil(grid / limit * (1 - 1e-12))).astype(np.int64)
-    return grid / m
+    m0 = max(1, int(np.ceil(grid / dt_max * (1 - 1e-12))))
+    limit = np.where(np.isfinite(stable), safety * stable, np.inf)
+    halvings = np.ceil(np.log2(np.maximum(1.0, grid / (m0 * limit)) * (1 - 1e-12)))
+    return grid / (m0 * 2.0 ** np.maximum(0, halvings))

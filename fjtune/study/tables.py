@@ -23,9 +23,10 @@ from .statements import statements
 
 
 def csv_text(rows: list[dict]) -> str:
-    """CSV with the first row's keys as header; floats in full precision (repr round-trips)."""
+    """CSV with every row's keys as header (in order of first appearance; a row without a key
+    leaves its cell empty); floats in full precision (repr round-trips)."""
     out = io.StringIO()
-    w = csv.DictWriter(out, fieldnames=list(rows[0]) if rows else [], lineterminator="\n")
+    w = csv.DictWriter(out, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="", lineterminator="\n")
     w.writeheader()
     w.writerows({k: repr(v) if isinstance(v, float) else v for k, v in r.items()} for r in rows)
     return out.getvalue()

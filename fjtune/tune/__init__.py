@@ -44,6 +44,18 @@ class TuneResult:
     candidates: list  # evaluations that met every goal on the training draws, lowest cost first
     adversary: list = dataclasses.field(default_factory=list)  # the worst-case rounds (tune.adversary)
 
+    def held_out_order(self, k: int) -> list:
+        """The candidates to check on the held-out draws, at most ``k``: the lowest-cost ones
+        first, then (when a goal is imposed) the roomiest, with the most slack in their tightest
+        goal on the training draws. Descending along a limit leaves the cheapest ones on its
+        edge, where a fresh draw's torque may go over it; the roomy ones are the fallback."""
+        if not self.goals.any or k <= 1:
+            return self.candidates[:k]
+        cheap = self.candidates[: k - k // 2]
+        slack = lambda i: max((v for name, v in self.history[i].items() if name.startswith("g_")), default=0.0)
+        roomy = [i for i in sorted(self.candidates, key=slack) if i not in cheap][: k // 2]
+        return cheap + roomy
+
     def gains_at(self, i: int) -> Float[np.ndarray, "6"]:
         """The gains of evaluation ``i`` (inside the box exactly: exp(log(bound)) may miss it by an ulp)."""
         return np.clip(np.asarray(self.space.gains(self.descent.thetas[i])), self.space.lower, self.space.upper)

@@ -1,0 +1,4 @@
+- +experiment=two_link
+- tune.front=5
+- tune.random_search=true
+- sim.progress=false
