@@ -135,6 +135,17 @@ def test_simulate_keywords_override_the_problem(problem):
         fjtune.simulate(problem.robot)
 
 
+def test_a_member_too_big_for_the_memory_budget_is_refused_before_the_run(problem):
+    """A step so small that one member's delay buffer passes sim.memory_budget_mb is a one-line
+    error naming the key, not an allocation failure inside XLA; the budget's own size says how
+    much one member needs (the buffer holds tau_max / dt grid points of 6n numbers, twice)."""
+    need = 2 * problem.settings.buffer_len * 6 * problem.robot.n * 8 / 2**20
+    with pytest.raises(FjtuneError, match=r"sim\.memory_budget_mb.*needs") as err:
+        fjtune.simulate(problem, memory_budget_mb=need / 2)
+    assert "\n" not in str(err.value)
+    assert Status.is_ok(fjtune.simulate(problem, memory_budget_mb=need * 2).metrics["status"]).all()
+
+
 # ---- gains.scale wherever gains are read -------------------------------------------------------
 
 

@@ -140,8 +140,12 @@ def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
     overrides = ("sim.t_end=0.2", FAST_THEORY, "check.search_steps=300", "check.search_starts=2",
                  "check.search_time_grid=64")
     sizes = report.Sizes(certified=(1.0, 2.0), certified_seeds=2, chunk=8)
-    studies = report.certified_studies("single_link", sizes, overrides, tmp_path / "store")
+    tally = {"computed": 0, "reused": 0}
+    studies = report.certified_studies("single_link", sizes, overrides, tmp_path / "store", tally)
     assert set(studies) == {"tight", "printed"}
+    assert tally == {"computed": 2, "reused": 0}  # one chunk per mode (4 members <= chunk 8)
+    report.certified_studies("single_link", sizes, overrides, tmp_path / "store", tally)
+    assert tally == {"computed": 2, "reused": 2}  # the rerun loads both from the store
     for mode, (cfg, grid, results, theory, design) in studies.items():
         k = np.array([design["gains"][g] for g in GAIN_NAMES])
         c = jnp.asarray([design["constants"][n] for n in CONSTANT_NAMES])
@@ -158,3 +162,19 @@ def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
         design["gains"], "t")
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert any("mu" in s for s in labels), labels
+
+
+def test_a_certified_study_too_stiff_to_simulate_is_skipped_with_its_reason(tmp_path):
+    """Past sizes.certified_max_steps the study is not run: the design and the auto step that
+    ruled it out are recorded, nothing is simulated, and the README says why."""
+    overrides = ("sim.t_end=0.2", FAST_THEORY, "check.search_steps=300", "check.search_starts=2",
+                 "check.search_time_grid=64")
+    sizes = report.Sizes(certified=(1.0, 2.0), certified_seeds=2, chunk=8, certified_max_steps=10)
+    tally = {"computed": 0, "reused": 0}
+    studies = report.certified_studies("single_link", sizes, overrides, tmp_path / "store", tally)
+    assert tally["computed"] == 0 and not (tmp_path / "store").exists()
+    for mode, study in studies.items():
+        dt, steps = report.auto_steps("single_link", tuple(f"gains.{g}={v!r}" for g, v in study["gains"].items())
+                                      + (f"check.delta_mode={mode}", "gains.scale=2.0", *overrides))
+        assert dt < 1e-3 and steps == pytest.approx(0.2 / dt)
+        assert f"{dt:.2g} s" in study["skipped"]

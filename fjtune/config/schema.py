@@ -83,7 +83,7 @@ class ControllerConfig:
 @dataclasses.dataclass
 class SimConfig:
     # "auto": per member, the accuracy step dt_max unless RK4's stability needs a smaller one
-    # (the largest dividing save_every); or a number: that step for every member (a member it
+    # (the largest dt_max / 2^j: halvings, so members share steps); or a number: that step for every member (a member it
     # leaves outside the stability region is flagged, step_margin < 1)
     dt: Any = "auto"
     dt_max: float = 1e-3

@@ -28,7 +28,8 @@ from ..io import save_figure, write_json, write_text
 from ..model.robots import ROBOTS
 from ..sim.metrics import METRIC_NAMES
 from ..sim.problem import GAIN_NAMES, stack
-from ..sim.simulate import simulate
+from ..sim import stability
+from ..sim.simulate import Engine, simulate
 from ..sim.status import Status
 from ..study.sweep import compute, prepare
 from ..study.tables import bands, csv_text, point_rows
@@ -65,11 +66,17 @@ class Sizes:
     map_points: int = 7
     map_seeds: int = 8
     montecarlo_seeds: int = 256
-    # The certified design times these factors. Its gains are in the thousands: the stable step
-    # halves as they double (single_link x 4: about 16 us, 1.3M steps over 20 s), and ×8 with
-    # verification's finer re-runs took longer than all the rest of the report together.
+    # The certified design times these factors. Its gains are in the thousands (tight deltas) or
+    # near 1e6 (printed deltas: k4, k02), and the stable step halves as they double.
     certified: tuple[float, ...] = (1.0, 2.0, 4.0)
     certified_seeds: int = 8
+    # Horizons of the certified studies where the experiment's own is unaffordable: the printed
+    # deltas' design needs a step of 2 us (0.5 us at x4), 4e7 steps over 20 s. Its measuring
+    # window is the last half of the horizon, as everywhere; the README says which it was.
+    certified_t_end: tuple[tuple[str, float], ...] = (("printed", 1.0),)
+    # A certified study whose largest factor needs more auto steps than this is not simulated
+    # (two_link's printed-deltas design would need steps of ~1e-9 s); the README says so.
+    certified_max_steps: float = 4e6
     chunk: int = 128  # one chunk size everywhere: one compiled program per example
 
 
@@ -106,12 +113,15 @@ def axes_override(axes: dict[str, np.ndarray]) -> str:
 
 
 def sweep(example: str, name: str, axes: dict[str, np.ndarray], seeds: int, sizes: Sizes,
-          overrides: tuple[str, ...], store: Path) -> tuple[Config, object, dict]:
-    """One sweep of ``example`` through the sweep's own steps: (config, grid, results)."""
+          overrides: tuple[str, ...], store: Path, tally: dict) -> tuple[Config, object, dict]:
+    """One sweep of ``example`` through the sweep's own steps: (config, grid, results);
+    ``tally`` counts its chunks, simulated (``computed``) or loaded from the store (``reused``)."""
     cfg = load(example, f"sweep.name={name}", f"sweep.seeds={seeds}", axes_override(axes),
                f"sim.chunk_size={sizes.chunk}", "sim.progress=false", f"sweep.store={store}", *overrides).config
     job = prepare(cfg)
-    results, _, _ = compute(cfg, job, {}, True)
+    results, computed, reused = compute(cfg, job, {}, True)
+    tally["computed"] += len(computed)
+    tally["reused"] += len(reused)
     return cfg, job.grid, results
 
 
@@ -119,7 +129,7 @@ def around(value: float, sizes: Sizes, points: int) -> np.ndarray:
     return np.geomspace(value / sizes.span, value * sizes.span, points)
 
 
-def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path) -> dict:
+def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path, tally: dict) -> dict:
     """Every sweep of one example: name -> (config, grid, results)."""
     base = load(example, *overrides).config
     paper = {g: float(getattr(base.gains, g)) for g in GAIN_NAMES}  # the axes are config keys
@@ -128,7 +138,7 @@ def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], stor
     specs |= {g: ({f"gains.{g}": around(paper[g], sizes, sizes.gain_points)}, sizes.gain_seeds) for g in GAIN_NAMES}
     specs["map"] = ({k: around(paper[k.split(".")[1]], sizes, sizes.map_points) for k in MAP_KEYS}, sizes.map_seeds)
     specs["montecarlo"] = ({}, sizes.montecarlo_seeds)
-    return {name: sweep(example, f"report_{name}", axes, seeds, sizes, overrides, store)
+    return {name: sweep(example, f"report_{name}", axes, seeds, sizes, overrides, store, tally)
             for name, (axes, seeds) in specs.items()}
 
 
@@ -147,7 +157,7 @@ def certified_design(example: str, mode: str, overrides: tuple[str, ...]) -> tup
     return np.asarray(k), np.asarray(c)
 
 
-def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path) -> dict:
+def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path, tally: dict) -> dict:
     """Per delta mode: the certified design scaled up along its ray, Monte-Carlo draws at each
     factor (auto steps, verification on: these gains are in the thousands), and the theorem's
     columns with the design's own constants. mode -> (config, grid, results, theory, design)."""
@@ -156,13 +166,28 @@ def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], st
         k, c = certified_design(example, mode, overrides)
         gains = [f"gains.{g}={float(v)!r}" for g, v in zip(GAIN_NAMES, k)]
         consts = [f"check.constants.{n}={float(v)!r}" for n, v in zip(CONSTANT_NAMES, c)]
+        horizon = [f"sim.t_end={t!r}" for m, t in sizes.certified_t_end if m == mode]
+        over = (*gains, *consts, f"check.delta_mode={mode}", *horizon, *overrides)
+        design = {"gains": dict(zip(GAIN_NAMES, map(float, k))), "constants": dict(zip(CONSTANT_NAMES, map(float, c)))}
+        dt, steps = auto_steps(example, (*over, f"gains.scale={max(sizes.certified)!r}"))
+        if steps > sizes.certified_max_steps:
+            out[mode] = {**design, "skipped": f"at x{max(sizes.certified):g} the auto step is {dt:.2g} s, {steps:.2g} steps "
+                                              f"per run (more than the report's {sizes.certified_max_steps:.2g})"}
+            continue
         cfg, grid, results = sweep(example, f"report_certified_{mode}", {"gains.scale": np.asarray(sizes.certified)},
-                                   sizes.certified_seeds, sizes, (*gains, *consts, f"check.delta_mode={mode}", *overrides),
-                                   store)
+                                   sizes.certified_seeds, sizes, over, store, tally)
         theory = theory_columns(cfg, grid.per_point_value(results["gains"]))
-        out[mode] = (cfg, grid, results, theory, {"gains": dict(zip(GAIN_NAMES, map(float, k))),
-                                                  "constants": dict(zip(CONSTANT_NAMES, map(float, c)))})
+        out[mode] = (cfg, grid, results, theory, design)
     return out
+
+
+def auto_steps(example: str, overrides: tuple[str, ...]) -> tuple[float, float]:
+    """(the auto step of the nominal member of ``example`` with ``overrides``, the steps of its run)."""
+    problem = load(example, *overrides)
+    st, settings = problem.step, problem.settings
+    stable = Engine(problem.robot, problem.controller, settings).start_stiffness(stack([problem.params]), st.jac_points)
+    dt = float(stability.step_for(stable, st.dt_max, st.grid or settings.save_every, st.safety)[0])
+    return dt, settings.t_end / dt
 
 
 def theory_by_mode(cfg: Config, gains: np.ndarray) -> dict[str, dict]:
@@ -242,7 +267,11 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
                            "ub_median": float(np.median(ub)) if ub.size else None,
                            "ub_p95": float(np.percentile(ub, 95)) if ub.size else None}
     facts["certified"] = {}
-    for mode, (cfg, grid, results, theory, design) in studies.get("certified", {}).items():
+    for mode, study in studies.get("certified", {}).items():
+        if isinstance(study, dict):  # not simulated (auto_steps): the design and the reason
+            facts["certified"][mode] = study
+            continue
+        cfg, grid, results, theory, design = study
         band = bands(grid.sample_points[:, 0], results["ultimate_bound"], results["status"])
         fig = theory_figures.mu_beside_measured(band, theory, f"{mode} deltas", design["gains"],
                                                 title(f"Theorem 3.1's mu beside the measured bound on certified gains "
@@ -251,7 +280,8 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
         write_text(tabdir / f"{example}_certified_{mode}.csv", csv_text(
             [r | {c: theory[c][p].item() for c in THEORY_COLUMNS} for p, r in enumerate(point_rows(grid, results))]))
         mu, top = np.asarray(theory["mu"], float), np.asarray(band["max"], float)
-        facts["certified"][mode] = {**design, "factors": band["x"], "certified": np.asarray(theory["certified"]),
+        facts["certified"][mode] = {**design, "t_end": cfg.sim.t_end, "dt": sorted(set(map(float, results["dt"].ravel()))),
+                                    "factors": band["x"], "certified": np.asarray(theory["certified"]),
                                     "mu": mu, "measured_max": top, "failures": band["failures"],
                                     "unresolved": band["unresolved"],
                                     "orders_vacuous": np.log10(mu / top)}
@@ -275,6 +305,7 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
                  examples: tuple[str, ...] = EXAMPLES, overrides: tuple[str, ...] = ()) -> dict:
     """Write the report under ``out``; ``overrides`` go to every composed config (tests: a short t_end)."""
     start = time.perf_counter()
+    tally = {"computed": 0, "reused": 0}
     figdir, tabdir = out / "figures", out / "tables"
     runs = case_runs(cases, overrides)
     for name, (controller, tr, _) in runs.items():
@@ -282,12 +313,13 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     write_text(tabdir / "cases.csv", csv_text([{"case": n, "controller": c, **m} for n, (c, _, m) in runs.items()]))
     facts = {"cases": {n: m for n, (_, _, m) in runs.items()}, "examples": {}}
     for ex in examples:
-        studies = example_studies(ex, sizes, overrides, out / "runs" / "store")
+        studies = example_studies(ex, sizes, overrides, out / "runs" / "store", tally)
         if sizes.certified:
-            studies["certified"] = certified_studies(ex, sizes, overrides, out / "runs" / "store")
+            studies["certified"] = certified_studies(ex, sizes, overrides, out / "runs" / "store", tally)
         facts["examples"][ex] = example_report(ex, studies, figdir, tabdir)
     facts["front"] = front_section(out, figdir)
     facts["seconds"] = time.perf_counter() - start
+    facts["chunks"] = tally
     facts["sizes"] = dataclasses.asdict(sizes)
     facts["overrides"] = list(overrides)
     write_json(out / "report.json", facts)

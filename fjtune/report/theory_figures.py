@@ -188,6 +188,7 @@ def mu_beside_measured(band: dict, theory: dict, mode: str, design: dict, title:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks(x, [f"{v:g}" for v in x])  # the few factors simulated, each labelled
     ax.set_xlabel("factor on the smallest certified gains")
     ax.set_ylabel("ultimate bound |e| [rad]")
     ax.grid(alpha=0.3, which="both")

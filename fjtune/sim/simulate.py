@@ -35,6 +35,7 @@ from .closed_loop import ClosedLoop
 from .configured import Problem
 from .inputs import check_batch
 from .problem import SimParams, SimSettings, StepControl, batch_size, padded_chunks
+from .status import Status
 from .step import Stepper
 
 _BYTES = 8
@@ -115,6 +116,11 @@ class Engine:
         B = batch_size(params)
         keys = _delay_keys(params, st.settings.dt)
         order = np.lexsort(keys.T[::-1])
+        need = member_bytes(self.robot, st.settings, save) / 2**20
+        if need > self.memory_budget_mb:  # one member alone: refuse before XLA tries the allocation
+            raise FjtuneError("sim.memory_budget_mb", self.memory_budget_mb,
+                              f"one member at step {st.settings.dt:.3g} s needs {need:.0f} MiB (its delay buffer holds "
+                              f"{st.settings.buffer_len} grid points); allow more, or a larger step (lower gains)")
         size = self.chunk_size or chunk_size_for(self.robot, st.settings, save, self.memory_budget_mb)
         if jax.default_backend() == "cpu":
             size = min(size, CPU_TILE * jax.device_count())
@@ -263,8 +269,8 @@ def simulate(
 def _run_by_step(engine: Engine, params: SimParams, dts: np.ndarray, save: bool, jac_points: int,
                  stable0: np.ndarray):
     """Every member at its own step (``dts``), grouped by step; metrics with ``dt``,
-    ``stable_step`` and ``step_margin``: from the Jacobians at the start (``stable0``) and
-    along the run (those of a member that has failed by then are not finite and are skipped)."""
+    ``stable_step`` and ``step_margin``: from the Jacobians at the start (``stable0``) and,
+    for the members that stayed ok, along the run."""
     B = batch_size(params)
     met, traj = {}, {}
     for dt in np.unique(dts):
@@ -273,8 +279,12 @@ def _run_by_step(engine: Engine, params: SimParams, dts: np.ndarray, save: bool,
         m, tr, jac = engine.run(part, float(dt), save=save, jac_points=jac_points)
         stable = stable0[idx]
         if jac_points:
+            # Along the run only for members that stayed ok: a member that grew without bound
+            # has Jacobians of its huge states (a front run's held-out check asked for a step of
+            # 1e-24 s); its stiffness is the start's, and verification judges its verdict.
             along = stability.stable_step(stability.eigenvalues(jac))  # inf where not finite
-            stable = np.minimum(stable, np.min(along, axis=0))
+            ok = Status.is_ok(np.asarray(m["status"]))
+            stable = np.where(ok, np.minimum(stable, np.min(along, axis=0)), stable)
         m = dict(m, dt=np.full(len(idx), dt), stable_step=stable, step_margin=stable / dt)
         for k, v in m.items():
             met.setdefault(k, np.empty((B,) + v.shape[1:], v.dtype))[idx] = v
