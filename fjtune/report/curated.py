@@ -28,8 +28,7 @@ from ..io import save_figure, write_json, write_text
 from ..model.robots import ROBOTS
 from ..sim.metrics import METRIC_NAMES
 from ..sim.problem import GAIN_NAMES, stack
-from ..sim import stability
-from ..sim.simulate import Engine, simulate
+from ..sim.simulate import Engine, auto_dt, simulate
 from ..sim.status import Status
 from ..study.sweep import compute, prepare
 from ..study.tables import bands, csv_text, point_rows
@@ -186,7 +185,7 @@ def auto_steps(example: str, overrides: tuple[str, ...]) -> tuple[float, float]:
     problem = load(example, *overrides)
     st, settings = problem.step, problem.settings
     stable = Engine(problem.robot, problem.controller, settings).start_stiffness(stack([problem.params]), st.jac_points)
-    dt = float(stability.step_for(stable, st.dt_max, st.grid or settings.save_every, st.safety)[0])
+    dt = float(auto_dt(st, settings, stable)[0])
     return dt, settings.t_end / dt
 
 

@@ -110,7 +110,9 @@ def _front(fr: dict | None) -> list[str]:
     if not fr.get("path"):
         return head + [f"Not in this report: its run (10-15 min) is `{fr['command']}`; rerun the report after it.", ""]
     pts = [p for p in fr["front"] if p.get("gains")]
-    rs = [p for p in fr.get("random_search", {}).get("points", []) if p.get("gains")]
+    # random search's picks meet each limit on the training draws only: count the held-out ones
+    rs = [p for p in fr.get("random_search", {}).get("points", [])
+          if p.get("gains") and p["peak_torque_worst"] <= p["peak_torque_max"]]
     s = fr["start"]
     text = (f"Held-out RMS error against the worst held-out peak torque ({len(pts)} of {len(fr['front'])} limits "
             f"with a design that meets its limit on every held-out draw; `{fr['command']}`, read from `{fr['path']}`). "
@@ -122,5 +124,5 @@ def _front(fr: dict | None) -> list[str]:
                  f"at the tightest limit met ({_g(tight['peak_torque_max'])} Nm), {_g(tight['rms_error'])} rad")
     if rs:
         text += (f"; random search at the same budget ({fr['random_search']['candidates']} candidates) meets "
-                 f"{len(rs)} of the limits, best {_g(min(p['rms_error'] for p in rs))} rad")
+                 f"{len(rs)} of the limits on every held-out draw, best {_g(min(p['rms_error'] for p in rs))} rad")
     return head + ["![two_link front](figures/two_link_front.png)", "", text + ".", ""]

@@ -77,7 +77,7 @@ class StepControl:
 
     auto: bool = True  # the accuracy step dt_max unless stability needs a smaller one
     dt_max: float = 1e-3  # the accuracy step (meets the paper cases' 1e-5 rad)
-    grid: float | None = None  # auto steps are grid / m (m a positive integer); None: settings.save_every
+    grid: float | None = None  # auto steps are grid / (m0 2^j), halvings of the accuracy step; None: settings.save_every
     safety: float = 0.8  # auto steps keep every mode inside safety x the region's boundary
     jac_points: int = 3  # Jacobians taken along the run (besides t = 0)
     verify: bool = False  # re-run failed, thin-margin and sampled members at smaller steps

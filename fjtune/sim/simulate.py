@@ -240,15 +240,14 @@ def simulate(
     B = batch_size(params)
     stable0 = engine.start_stiffness(params, step.jac_points)
     if step.auto:
-        grid = step.grid or settings.save_every
-        dts = stability.step_for(stable0, step.dt_max, grid, step.safety)
+        dts = auto_dt(step, settings, stable0)
     else:
         dts = np.full(B, settings.dt)
     run = lambda idx, d, save=False: _run_by_step(engine, _take(params, idx), d, save, step.jac_points, stable0[idx])
     everyone = np.arange(B)
     met, traj = run(everyone, dts, trajectories)
     if step.auto:  # the state along the run can stiffen the loop: once more where it did
-        dts2 = stability.step_for(met["stable_step"], step.dt_max, grid, step.safety)
+        dts2 = auto_dt(step, settings, met["stable_step"])
         redo = np.flatnonzero(dts2 < dts)
         if len(redo):
             m2, t2 = run(redo, dts2[redo], trajectories)
@@ -264,6 +263,12 @@ def simulate(
         met["bound_change"] = np.full(B, np.nan)
     t = np.arange(traj["q1"].shape[1]) * settings.save_every if trajectories else None
     return SimResult(metrics=met, t=t, trajectories=traj)
+
+
+def auto_dt(step: StepControl, settings: SimSettings, stable: np.ndarray) -> np.ndarray:
+    """Each member's auto step from its stable step: :func:`stability.step_for` with the step
+    control's accuracy step and safety, on the ladder below ``step.grid`` (else save_every)."""
+    return stability.step_for(stable, step.dt_max, step.grid or settings.save_every, step.safety)
 
 
 def _run_by_step(engine: Engine, params: SimParams, dts: np.ndarray, save: bool, jac_points: int,

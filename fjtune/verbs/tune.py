@@ -156,14 +156,14 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
                step=problem.step, start=start, memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress,
                adversary=adversary_from(cfg, problem, training_settings(cfg)))
     k = t.heldout_candidates if res.goals.any else 1
-    labels = {"initial": res.start, **{f"candidate_{i}": res.gains_at(i) for i in res.held_out_order(k)}}
+    evaluation = {f"candidate_{i}": i for i in res.held_out_order(k)}
+    labels = {"initial": res.start, **{label: res.gains_at(i) for label, i in evaluation.items()}}
     heldout, time, runs = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held, labels,
                                        step=step or step_control_from(cfg, verify_default=True),
                                        memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
     met = [label for label in labels if label != "initial" and all(goals_met(res.goals, heldout[label]).values())]
     # The lowest training cost among those that meet them (held_out_order: cheapest, then roomiest).
-    cost = lambda label: res.history[int(label.split("_")[1])]["cost"]
-    chosen = min(met, key=cost) if met else None
+    chosen = min(met, key=lambda label: res.history[evaluation[label]]["cost"]) if met else None
     theorem = theorem_beside(cfg, labels)
     return res, _record(res, heldout, theorem, chosen, labels, res.goals), runs, time, chosen
 
@@ -263,15 +263,14 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
     # whichever of it and the start has the lower worst peak (a start far over a limit costs
     # the descent its budget in getting back under it).
     start, start_peak = None, p0
-    for limit in limits:
+    for i, limit in enumerate(limits):
         res, rec, _, _, chosen = tuned_design(cfg, problem, train, held, start=start, step=step,
                                               goals_override={"peak_torque_max": float(limit), "steps": steps})
         evaluations += len(res.history)
         if chosen:
             start = np.array([rec["tuned"]["gains"][g] for g in GAIN_NAMES])
             start_peak = rec["tuned"]["heldout"]["peak_torque_worst"]
-        next_limit = limits[min(len(points) + 1, len(limits) - 1)]
-        if start is not None and start_peak > next_limit and p0 < start_peak:
+        if start is not None and start_peak > limits[min(i + 1, len(limits) - 1)] and start_peak > p0:
             start, start_peak = None, p0
         points.append({"peak_torque_max": float(limit), **({"gains": rec["tuned"]["gains"], **{
             k: rec["tuned"]["heldout"][k] for k in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
