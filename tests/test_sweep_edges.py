@@ -21,6 +21,7 @@ from fjtune.sim.problem import stack
 from fjtune.sim.simulate import simulate
 from fjtune.study.grid import grid_from
 from fjtune.study.samples import sample_params
+from fjtune.study import sweep as sweep_lib
 from fjtune.study.sweep import STORED_NAMES
 from fjtune.verbs import sweep as sweep_verb
 
@@ -70,6 +71,31 @@ def test_short_last_chunk_holds_exactly_its_samples(short):
         if m != "status":
             np.testing.assert_array_equal(column(rows[8:], m), direct[m], err_msg=m)
     assert [r["status"] for r in rows[8:]] == list(fjtune.Status.labels(direct["status"]))
+
+
+# ---- chunks computed together ----------------------------------------------------------------------
+
+
+def test_groups_are_runs_of_consecutive_chunks_within_the_size(monkeypatch):
+    monkeypatch.setattr(sweep_lib, "GROUP_MEMBERS", 20)
+    assert sweep_lib.groups([0, 1, 2, 3, 5, 6, 9], 8) == [[0, 1], [2, 3], [5, 6], [9]]
+    assert sweep_lib.groups([0, 1], 64) == [[0], [1]]  # a chunk over the size is a group of its own
+
+
+def test_chunks_verified_together_give_the_numbers_of_chunks_verified_one_by_one(tmp_path, monkeypatch):
+    """Verification on, every member re-run (verify_fraction=1): the 12-sample sweep as one group
+    (one simulate call, its re-runs one batch) and chunk by chunk store the same arrays, bit for bit."""
+    extra = ("sim.verify=true", "sim.verify_fraction=1", "sweep.figures=false")
+    together = sweep_verb.main(config(SHORT, *extra, f"sweep.store={tmp_path / 'a'}"), tmp_path / "ra")
+    monkeypatch.setattr(sweep_lib, "GROUP_MEMBERS", 1)
+    apart = sweep_verb.main(config(SHORT, *extra, f"sweep.store={tmp_path / 'b'}"), tmp_path / "rb")
+    assert together["chunks"]["computed"] == apart["chunks"]["computed"] == [0, 1]
+    for k in range(2):
+        name = f"chunk_{k:05d}.npz"
+        with np.load(Path(together["store"]) / name) as a, np.load(Path(apart["store"]) / name) as b:
+            assert a["verified"].all() and len(a["verified"]) == (8, 4)[k]
+            for key in STORED_NAMES:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name} {key}")
 
 
 # ---- a damaged store ------------------------------------------------------------------------------

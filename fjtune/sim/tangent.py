@@ -2,13 +2,12 @@
 
 DiffTune's forward sensitivity propagation, in the engine's batch-last layout. Alongside the
 primal carry each step carries m tangents d carry / d theta_j, one per parameter, stacked on a
-leading direction axis: (m, rows, B). A step is ``jax.jvp`` of the buffer-free
-:meth:`~fjtune.sim.step.Stepper.advance`, vmapped over the m directions with the primal left
-unbatched (``out_axes=None``): the primal, its trigonometry and its Jacobian pieces are
-computed once and shared by the m tangents. The delay buffer's tangent is a buffer of its own,
-(L, m, 6n, B), read by the same slices and written by the same in-place
-``dynamic_update_slice`` as the primal one (vmapping the buffer write instead would turn it
-into a scatter).
+leading direction axis: (m, rows, B). A step is ``jax.linearize`` of the buffer-free
+:meth:`~fjtune.sim.step.Stepper.advance`, its linear map vmapped over the m directions: the
+primal, its trigonometry and its Jacobian pieces are computed once and shared by the m
+tangents. The delay buffer's tangent is a buffer of its own, (L, m, 6n, B), read by the same
+slices and written by the same in-place ``dynamic_update_slice`` as the primal one (vmapping
+the buffer write instead would turn it into a scatter).
 
 theta enters through ``param_fn(p, theta) -> p`` on batch-last parameters: the gains (tuning),
 the initial state or the disturbance coefficients, anything the step reads from
@@ -111,7 +110,12 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
             nr, no = _split(new)
             return (nr, row), no
 
-        (nr, row), (tnr, trow), no = push(f, (creals, wins, theta))(tcore, twins, basis)
+        (nr, row), lin, no = jax.linearize(f, creals, wins, theta, has_aux=True)
+        # The residuals (the primal's trigonometry and Jacobian pieces) as whole arrays: fused
+        # into the tangent kernels instead, XLA recomputed them for every direction (12 % of the
+        # run at 256 members).
+        leaves, tree = jax.tree.flatten(lin)
+        tnr, trow = jax.vmap(jax.tree.unflatten(tree, lax.optimization_barrier(leaves)))(tcore, twins, basis)
         new = _join(core_like, nr, no)
         carry = dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row))
         tbuf = delay.push_row(tbuf, new.k, trow)

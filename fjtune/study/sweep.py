@@ -1,9 +1,10 @@
 """A grid x Monte-Carlo sweep computed chunk by chunk: its plan, what is fixed before the first
 chunk, and every sample's results (the library half of ``python -m fjtune sweep``).
 
-Samples run as batched :func:`fjtune.sim.simulate.simulate` calls, one per chunk; each finished
-chunk is stored at once under the config's hash (:mod:`.store`), so an interrupted sweep rerun
-with the same config computes only what is missing. ``fjtune.verbs.sweep`` writes the tables,
+Samples run as batched :func:`fjtune.sim.simulate.simulate` calls, one per group of chunks
+(:data:`GROUP_MEMBERS`); each finished chunk is stored at once under the config's hash
+(:mod:`.store`), so an interrupted sweep rerun with the same config computes only what is
+missing. ``fjtune.verbs.sweep`` writes the tables,
 the record and the figures.
 """
 
@@ -39,6 +40,13 @@ from .timing import measured
 RESULT_NAMES = (*METRIC_NAMES, "status", "t_final", "saturated_fraction", "peak_state", "dt", "step_margin",
                 "verified", "bound_change")
 STORED_NAMES = ("gains", "tau", *RESULT_NAMES)  # a chunk file without one of these is recomputed
+
+# Chunks computed together, up to this many samples: one simulate call, so the verification's
+# re-runs (a few percent of the members, at a quarter of the step) run as one batch. Per chunk
+# they were batches of ~100 padded to 128, at a fifth of the full batch's rate per member-step.
+# Every member's numbers are its own (the verification sample is a hash of its parameters), so
+# a group gives the same numbers as its chunks one by one.
+GROUP_MEMBERS = 16384
 
 
 def plan(cfg: Config) -> Grid:
@@ -111,12 +119,27 @@ def prepare(cfg: Config) -> Prepared:
                     vers)
 
 
-def compute_chunk(cfg: Config, job: Prepared, r: range, timings: dict) -> dict:
-    """Samples ``r``: the gains simulated, the numbers drawn (delays included) and the engine's measures."""
+def compute_chunks(cfg: Config, job: Prepared, ks: list[int], timings: dict) -> dict[int, dict]:
+    """Chunks ``ks`` in one simulate call: {k: the gains simulated, the numbers drawn (delays
+    included) and the engine's measures of chunk k's samples}."""
     # The short last chunk is filled with samples from the start (not copies of one): every chunk
     # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
-    ids = np.arange(r.start, r.start + job.chunk_size) % job.grid.n_samples
-    return {name: a[: len(r)] for name, a in compute_samples(cfg, job, ids, timings).items()}
+    ids = [np.arange(job.ranges[k].start, job.ranges[k].start + job.chunk_size) % job.grid.n_samples for k in ks]
+    got = compute_samples(cfg, job, np.concatenate(ids), timings)
+    at = np.arange(len(ks)) * job.chunk_size
+    return {k: {name: a[i : i + len(job.ranges[k])] for name, a in got.items()} for k, i in zip(ks, at)}
+
+
+def groups(ks: list[int], chunk_size: int) -> list[list[int]]:
+    """``ks`` in runs of consecutive chunks of at most :data:`GROUP_MEMBERS` samples (one chunk at least)."""
+    per = max(1, GROUP_MEMBERS // chunk_size)
+    out: list[list[int]] = []
+    for k in ks:
+        if out and len(out[-1]) < per and out[-1][-1] == k - 1:
+            out[-1].append(k)
+        else:
+            out.append([k])
+    return out
 
 
 def compute_samples(cfg: Config, job: Prepared, ids: np.ndarray, timings: dict) -> dict:
@@ -167,22 +190,25 @@ def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tupl
     if replaced is not None:
         replaced += damaged
     found = _agreed(job, mine, found)
-    chunks = [(k, ranges[k]) for k in mine]
-    if cfg.sim.progress:
+    todo = groups([k for k in mine if k not in found], job.chunk_size)
+    bar = None
+    if cfg.sim.progress and todo:
         from tqdm.auto import tqdm
 
-        chunks = tqdm(chunks, unit="chunk", desc=f"sweep {sum(len(r) for _, r in chunks)} samples")
-    done, computed, reused = [], [], []
-    for k, r in chunks:
-        got = found.get(k)
-        if got is None:
-            got = compute_chunk(cfg, job, r, timings)
+        bar = tqdm(total=sum(map(len, todo)), unit="chunk", desc=f"sweep {sum(len(ranges[k]) for k in mine)} samples")
+    for ks in todo:
+        got = compute_chunks(cfg, job, ks, timings)
+        for k in ks:
             if primary:
-                job.store.save(k, got)
-            computed.append(k)
-        else:
-            reused.append(k)
-        done.append(got)
+                job.store.save(k, got[k])
+        found.update(got)
+        if bar is not None:
+            bar.update(len(ks))
+    if bar is not None:
+        bar.close()
+    computed = [k for ks in todo for k in ks]
+    reused = [k for k in mine if k not in computed]
+    done = [found[k] for k in mine]
     return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused
 
 
