@@ -154,6 +154,59 @@ def test_augmented_lagrangian_reports_when_its_form_changes():
     assert seq[4] == (al.lam["peak_torque_max"] / al.rho - 0.2 <= 0)  # off again unless the multiplier holds it on
 
 
+def test_linearized_projection_takes_off_the_step_across_a_limit_and_pulls_back_an_iterate_over_it():
+    from fjtune.tune.goals import project_linearized
+
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    a = {"peak_torque_max": np.array([1.0, 1.0])}
+    # On the limit: the part of the step across it is taken off, the part along it kept.
+    x = project_linearized(np.zeros(2), np.array([1.0, 0.0]), {"peak_torque_max": 0.0}, a, box)
+    np.testing.assert_allclose(x, [0.5, -0.5])
+    # Inside with room: a step that stays inside is untouched.
+    x = project_linearized(np.zeros(2), np.array([0.2, 0.1]), {"peak_torque_max": -0.5}, a, box)
+    np.testing.assert_allclose(x, [0.2, 0.1])
+    # Over the limit, no step proposed: the Newton step back onto the linearised limit.
+    x = project_linearized(np.zeros(2), np.zeros(2), {"peak_torque_max": 0.4}, a, box)
+    np.testing.assert_allclose(x, [-0.2, -0.2])
+    # With the box: a point of both the box and the half-space.
+    x = project_linearized(np.zeros(2), np.array([3.0, 0.0]), {"peak_torque_max": 0.0}, a,
+                           (np.array([-10.0, 0.0]), np.array([10.0, 10.0])))
+    assert x[1] >= 0 and x @ a["peak_torque_max"] <= 1e-9
+    # A goal without a gradient (the failure rate) does not move the step.
+    x = project_linearized(np.zeros(2), np.array([1.0, 0.0]), {"failure_rate_max": 0.5},
+                           {"failure_rate_max": np.zeros(2)}, box)
+    np.testing.assert_allclose(x, [1.0, 0.0])
+
+
+def test_projected_adam_slides_along_a_limit_to_the_constrained_minimum():
+    """min |theta - (2, 1)|^2 subject to theta_0 + theta_1 <= 1: Adam on the objective alone with
+    each step projected onto the (here exact) linearised limit ends at the constrained minimum
+    (1, 0) and never leaves the feasible side, where the penalty method bounces across it."""
+    from fjtune.tune.goals import project_linearized, tangent_gradient
+
+    target, a = np.array([2.0, 1.0]), np.array([1.0, 1.0])
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    last = {}
+
+    def make(slide):
+        def evaluate(theta):
+            theta = np.asarray(theta)
+            last["g"] = ({"peak_torque_max": float(a @ theta - 1.0)}, {"peak_torque_max": a})
+            grad = 2 * (theta - target)
+            return float(np.sum((theta - target) ** 2)), tangent_gradient(grad, *last["g"]) if slide else grad
+        return evaluate
+
+    run = lambda slide: descend(make(slide), np.zeros(2), box, optimizer("adam", 0.1), steps=200, patience=200,
+                                project=lambda th, x: project_linearized(th, x, *last["g"], box))
+    d = run(True)
+    assert np.all(d.thetas @ a <= 1.0 + 1e-9)
+    np.testing.assert_allclose(d.thetas[-1], [1.0, 0.0], atol=2e-2)
+    # Fed the whole gradient, Adam's per-coordinate step on the limit is across it: it sticks
+    # where it first met the limit.
+    stuck = run(False)
+    assert np.linalg.norm(stuck.thetas[-1] - [1.0, 0.0]) > 0.2
+
+
 # ---- objective ---------------------------------------------------------------------------
 
 

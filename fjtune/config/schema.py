@@ -289,6 +289,9 @@ class TuneConfig:
     rms_torque_max: float | None = None  # every draw's RMS torque [Nm]
     failure_rate_max: float | None = None  # fraction of draws that fail (verified failures)
     goal_margin: float = 0.05  # the training draws must meet each limit times (1 - margin)
+    # "projection": the optimiser steps on the objective alone, each step projected onto the
+    # goals linearised at the iterate; "al": an augmented Lagrangian (the penalty in the gradient)
+    goal_method: str = "projection"
     al_rho: float = 10.0  # the augmented Lagrangian's initial penalty weight
     al_every: int = 10  # evaluations between multiplier updates
     heldout_candidates: int = 5  # best training-feasible designs checked on the held-out draws

@@ -26,7 +26,7 @@ from ..sim.simulate import chunk_size_for
 from . import objective
 from .loop import Descent, descend, optimizer
 from .objective import Objective, objective_from
-from .goals import AugmentedLagrangian, Goals, constraints, feasible, goals_from
+from .goals import AugmentedLagrangian, Goals, constraints, feasible, goals_from, project_linearized, tangent_gradient
 from .sensitivity import Sensitivity
 from .space import Space, space_from
 from .training import Trainer
@@ -38,7 +38,7 @@ class TuneResult:
     start: Float[np.ndarray, "6"]
     space: Space
     objective: Objective  # normalised at the start, so costs are comparable
-    descent: Descent  # its costs are the augmented Lagrangian's (the cost itself when there are no goals)
+    descent: Descent  # its costs are the augmented Lagrangian's under goal_method=al (else the cost itself)
     goals: Goals
     history: list  # per evaluation: cost, each goal's g, feasible, the training step, failures
     candidates: list  # evaluations that met every goal on the training draws, lowest cost first
@@ -112,7 +112,8 @@ def tune(
 
     The training runs take their step from the members' stiffness at each iterate and verify
     failures (:class:`.training.Trainer`); the hard goals of ``config`` (:mod:`.goals`) are
-    constraints of an augmented Lagrangian. The result's ``gains`` are the lowest-cost
+    constraints, enforced by projecting each step onto them linearised (``tune.goal_method=
+    projection``) or by an augmented Lagrangian (``al``). The result's ``gains`` are the lowest-cost
     iterate that meets every goal on the training draws. ``adversary``
     (:class:`.adversary.Adversary`): worst-case rounds between the gain steps, each replacing
     the last training member; the descent then runs every step and the design is chosen among
@@ -129,6 +130,7 @@ def tune(
         if v > 0:
             print(f"fjtune: warning: tune.{k}: the start misses it on the training draws by {v:+.3g} "
                   f"(relative, with tune.goal_margin); tuning toward it", file=sys.stderr)
+    use_al = goals.any and config.goal_method == "al"
     al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
     history: list[dict] = []
 
@@ -145,8 +147,12 @@ def tune(
         state["last"] = (s, info)
         value, grad = objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
         g, dg = constraints(goals, s, info["failures"] / B)
-        pen, dpen = al.penalty(g, dg)
-        al.observe(g)
+        state["g"] = (g, dg)
+        if use_al:
+            pen, dpen = al.penalty(g, dg)
+            al.observe(g)
+        else:  # projection (or no goals): the objective's gradient, slid along the active limits
+            pen, dpen, grad = 0.0, 0.0, tangent_gradient(np.asarray(grad), g, dg)
         history.append(_entry(value, g, s, info, batch=state["round"]))
         state["lagrangian"] = float(value) + pen
         return state["lagrangian"], np.asarray(grad) + dpen
@@ -159,10 +165,14 @@ def tune(
             return h["cost"]
         return math.inf if any(e["feasible"] for e in history) else state["lagrangian"]
 
+    def project(theta, proposed):
+        return project_linearized(theta, proposed, *state["g"], space.log_box)
+
     patience = config.steps if adversary is not None else config.patience  # batches' costs are not comparable
     descent = descend(evaluate, space.theta0, space.log_box, opt, config.steps, patience=patience,
                       min_delta=config.min_delta, progress=progress,
-                      describe=lambda th: gains_text(space.gains(th)), reset=al.changed, score=score)
+                      describe=lambda th: gains_text(space.gains(th)), reset=al.changed if use_al else None,
+                      score=score, project=project if goals.any and not use_al else None)
     ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"]) and h["batch"] == state["round"]]
     candidates = sorted(ok, key=lambda i: history[i]["cost"])
     result = TuneResult(gains=None, start=space.start, space=space, objective=obj, descent=descent, goals=goals,

@@ -11,11 +11,20 @@ minus 1, at every iterate, and its gradient is the stand-in's direction. The RMS
 the worst member's RMS torque, the same way. The failure rate has no gradient: it only decides
 whether an iterate is feasible.
 
-Powell-Hestenes-Rockafellar augmented Lagrangian: L = J + sum_i (rho/2) max(0, lambda_i/rho +
-g_i)^2 - lambda_i^2 / (2 rho); every ``every`` evaluations lambda_i <- max(0, lambda_i + rho
-g_i), and rho grows while the violation does not halve. The reported design is the iterate
-with the lowest J among those that meet every goal with the margin on the training draws,
-then checked on the held-out draws (:mod:`.evaluation`).
+Two ways to enforce them (``tune.goal_method``):
+
+- ``projection`` (the default): the optimiser (Adam) is fed the objective's gradient alone,
+  less its part across the active goals (:func:`tangent_gradient`), and its proposed step is
+  projected onto the goals linearised at the iterate (:func:`project_linearized`): an iterate
+  on a limit slides along it, one over a limit is pulled back by the linearised (Newton) step.
+  Nothing in the function descended changes form, so the optimiser is never restarted.
+- ``al``: a Powell-Hestenes-Rockafellar augmented Lagrangian: L = J + sum_i (rho/2) max(0,
+  lambda_i/rho + g_i)^2 - lambda_i^2 / (2 rho); every ``every`` evaluations lambda_i <- max(0,
+  lambda_i + rho g_i), and rho grows while the violation does not halve; the optimiser restarts
+  whenever L changes form. On two_link under a peak limit its iterates bounce on the limit.
+
+The reported design is the iterate with the lowest J among those that meet every goal with the
+margin on the training draws, then checked on the held-out draws (:mod:`.evaluation`).
 """
 
 from __future__ import annotations
@@ -59,6 +68,8 @@ def goals_from(cfg) -> Goals:
     v = cfg.failure_rate_max
     if v is not None and not (isinstance(v, (int, float)) and 0 <= v < 1):
         raise FjtuneError("tune.failure_rate_max", v, "must be in [0, 1) (or null: no such goal)")
+    if cfg.goal_method not in METHODS:
+        raise FjtuneError("tune.goal_method", cfg.goal_method, f"must be one of {', '.join(METHODS)}")
     if not 0 <= cfg.goal_margin < 1:
         raise FjtuneError("tune.goal_margin", cfg.goal_margin, "must be in [0, 1)")
     return Goals(peak_torque_max=cfg.peak_torque_max, rms_torque_max=cfg.rms_torque_max,
@@ -153,6 +164,52 @@ class AugmentedLagrangian:
             self.rho = min(self.rho * self.growth, self.rho_max)
         self._changed |= (dict(self.lam), self.rho) != before
         self._last_violation, self._worst = self._worst, 0.0
+
+
+METHODS = ("projection", "al")
+
+
+ACTIVE = 0.02  # a goal within this (relative) slack of its limit is active: the gradient slides along it
+
+
+def tangent_gradient(grad: Float[np.ndarray, " m"], g: dict, dg: dict, active: float = ACTIVE) -> Float[np.ndarray, " m"]:
+    """The objective's gradient without its part across the active goals (g > -``active``)
+    that descent would push further over: what the optimiser is fed under
+    :func:`project_linearized`. An adaptive method scales each coordinate on its own, so fed
+    the whole gradient on a limit it steps across it (that part projected off, nothing is left
+    along it); fed this, its moments hold the slide along the limit."""
+    grad = np.asarray(grad, float)
+    rows = [np.asarray(dg[k], float) for k in g
+            if k != "failure_rate_max" and math.isfinite(g[k]) and g[k] > -active and np.any(np.asarray(dg[k]) != 0)]
+    rows = [a for a in rows if grad @ a < 0]  # -grad raises g: descent pushes over the limit
+    if not rows:
+        return grad
+    A = np.stack(rows)
+    return grad - A.T @ np.linalg.lstsq(A @ A.T, A @ grad, rcond=None)[0]
+
+
+def project_linearized(theta: Float[np.ndarray, " m"], proposed: Float[np.ndarray, " m"], g: dict, grad: dict,
+                       box: tuple[np.ndarray, np.ndarray], sweeps: int = 50) -> Float[np.ndarray, " m"]:
+    """``proposed`` moved onto the goals linearised at ``theta`` (g + grad g . (x - theta) <= 0
+    for each goal with a gradient) and the box, by cyclic projections onto the half-spaces and
+    the box (onto their intersection when it is not empty; the nearest point for one goal
+    inside the box). The optimiser's step on the objective alone keeps its tangent part; its
+    part across an active limit is taken off, and an iterate over a limit is pulled back by the
+    linearised (Newton) step."""
+    lower, upper = (np.asarray(b, float) for b in box)
+    rows = [(float(g[k]), np.asarray(grad[k], float)) for k in g
+            if k != "failure_rate_max" and math.isfinite(g[k]) and np.any(np.asarray(grad[k]) != 0)]
+    x = np.clip(np.asarray(proposed, float), lower, upper)
+    for _ in range(sweeps):
+        moved = False
+        for gk, a in rows:
+            v = gk + a @ (x - theta)
+            if v > 1e-12:
+                x, moved = x - v * a / (a @ a), True
+        x = np.clip(x, lower, upper)
+        if not moved:
+            break
+    return x
 
 
 def feasible(g: dict) -> bool:

@@ -89,12 +89,15 @@ def descend(
     describe: Callable[[np.ndarray], str] = lambda th: "",
     reset: Callable[[], bool] | None = None,
     score: Callable[[], float] | None = None,
+    project: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> Descent:
     """Up to ``steps`` evaluations of ``evaluate(theta) -> (cost, grad)``, an update after each.
 
     Stops early once the best ``score()`` (default: the cost) has not improved by ``min_delta``
     times its magnitude for ``patience`` evaluations in a row. ``reset()``, asked after each
     evaluation: True restarts the optimiser's state before the update (counted in ``resets``).
+    ``project(theta, proposed)``, asked after each update: the proposed iterate moved onto a
+    feasible set (the hard goals linearised at ``theta``), then projected onto the box again.
     """
     check_budget(steps, patience, min_delta)
     lower, upper = (jnp.asarray(b) for b in box)
@@ -133,7 +136,10 @@ def descend(
         if reset is not None and reset():
             skipped += int(state.total_notfinite)
             state, resets = opt.init(theta), resets + 1
-        theta, state = update(theta, state, cost, jnp.asarray(grad))
+        proposed, state = update(theta, state, cost, jnp.asarray(grad))
+        if project is not None:
+            proposed = jnp.clip(jnp.asarray(project(np.asarray(theta), np.asarray(proposed))), lower, upper)
+        theta = proposed
     stopped = len(costs) < steps
     if progress:
         bar.close()
