@@ -288,7 +288,9 @@ class TuneConfig:
     peak_torque_max: float | None = None  # max |u_i| over the run, the joints and every draw [Nm]
     rms_torque_max: float | None = None  # every draw's RMS torque [Nm]
     failure_rate_max: float | None = None  # fraction of draws that fail (verified failures)
-    goal_margin: float = 0.05  # the training draws must meet each limit times (1 - margin)
+    # the training draws must meet each limit times (1 - margin): on two_link the worst peak over
+    # the 64 held-out draws was 1.04-1.13x that over the 8 training draws at designs on the limit
+    goal_margin: float = 0.10
     # "projection": the optimiser steps on the objective alone, each step projected onto the
     # goals linearised at the iterate; "al": an augmented Lagrangian (the penalty in the gradient)
     goal_method: str = "projection"
@@ -298,7 +300,7 @@ class TuneConfig:
     # -- the trade-off front: front=N tunings over peak-torque limits from front_min to front_max
     # times the start's held-out peak torque (geometric), each warm-started from the last
     front: int = 0
-    front_min: float = 1.0
+    front_min: float = 1.1  # above 1: at the start's own worst peak the start misses the limit less the margin
     front_max: float = 4.0
     front_steps: int | None = None  # steps per point; None: tune.steps
     random_search: bool = False  # also a random-search baseline at the same budget (front and report)

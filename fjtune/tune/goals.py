@@ -49,7 +49,7 @@ class Goals:
     peak_torque_max: float | None = None
     rms_torque_max: float | None = None
     failure_rate_max: float | None = None
-    margin: float = 0.05
+    margin: float = 0.10
 
     @property
     def any(self) -> bool:

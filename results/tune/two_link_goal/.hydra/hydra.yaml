@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/main/results/tune/two_link_goal
+    dir: /work/wt11/results/tune/two_link_goal
   sweep:
     dir: results/runs/multirun/${hydra:job.name}/${name}/${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra:job.num}
@@ -113,7 +113,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/main/results/tune/two_link_goal
+    - hydra.run.dir=/work/wt11/results/tune/two_link_goal
     - hydra.job.name=tune
     - hydra.mode=RUN
     task:
@@ -137,21 +137,21 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/wt11
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/wt11/conf
       schema: file
       provider: main
-    - path: /work/main/sweeps
+    - path: /work/wt11/sweeps
       schema: file
       provider: hydra.searchpath in main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/tune/two_link_goal
+    output_dir: /work/wt11/results/tune/two_link_goal
     choices:
       experiment: two_link
       sweep: gain_scale
