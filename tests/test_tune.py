@@ -278,6 +278,7 @@ BAD = {
                       "tune.upper=[4,20,40,60,80,120]"],
     "objective": ["tune.error=max"],
     "optimizer": ["tune.optimizer=newton"],
+    "goal method": ["tune.goal_method=barrier", "tune.peak_torque_max=60"],
     "gradient": ["tune.gradient=reverse"],
     "no training": ["tune.train_seeds=0"],
     "overlap": ["tune.train_seeds=8", "tune.heldout_start=4"],
