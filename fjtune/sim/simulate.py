@@ -42,10 +42,11 @@ _BYTES = 8
 # Members per CPU device and compiled call. XLA:CPU runs the step as ~130 kernels over (rows, B)
 # arrays; while their working set stays in the core's L2 cache a member-step costs least:
 # measured on one core of the 2-core box, 1.45e6 traj-steps/s at 128-256 members against 0.9e6
-# at 1024 and 0.76e6 at 2048. Larger batches run as several calls of this size (dispatched
-# together, so the host prepares the next while the devices compute). Accelerators take whole
-# chunks: their cost per kernel is launch, not cache.
-CPU_TILE = 256
+# at 1024 and 0.76e6 at 2048; over both cores (2026-12-16), 2048 members: 128 per device
+# 5.56 s, 256 per device 6.07-6.13 s, 64 5.77 s. Larger batches run as several calls of this
+# size (dispatched together, so the host prepares the next while the devices compute).
+# Accelerators take whole chunks: their cost per kernel is launch, not cache.
+CPU_TILE = 128
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,84 @@
+"""Two layout choices of the engine, each measured beside its alternative in the same process.
+
+    python benchmarks/layout.py [--parts tile rerun] [--members 2048] [--reruns 192] [--t-end 2]
+
+tile: ``sim.simulate.CPU_TILE`` (members per CPU device and compiled call) at 256, 128 and 64
+    on the same Monte-Carlo batch (two_link, both CPU devices), each compiled before it is timed.
+rerun: what a sweep's grouping of chunks buys the verification: ``--reruns`` members at a
+    quarter of the accuracy step (the re-run step) as one batch and as two halves (two chunks
+    verified apart), compiled before they are timed.
+
+Prints wall and CPU seconds per run; every configuration runs twice, alternating, so drift in
+the machine's speed shows as a difference between the two rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def _timed(fn) -> tuple[float, float]:
+    t, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def main() -> None:
+    import jax
+
+    import fjtune
+
+    fjtune.configure()
+    from fjtune.sim import simulate as sim
+    from fjtune.sim.montecarlo import draw
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="*", default=["tile", "rerun"], choices=["tile", "rerun"])
+    ap.add_argument("--members", type=int, default=2048)
+    ap.add_argument("--reruns", type=int, default=192)
+    ap.add_argument("--t-end", type=float, default=2.0)
+    a = ap.parse_args()
+    problem = fjtune.load("two_link", f"sim.t_end={a.t_end}")
+    engine = sim.Engine(problem.robot, problem.controller, problem.settings)
+    draws = lambda n: draw(problem.params, problem.config.montecarlo, problem.config.seed, np.arange(n))
+    print(f"# {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
+          f"{jax.device_count()} CPU devices, {time.strftime('%Y-%m-%d %H:%M')}, load average "
+          f"{os.getloadavg()[0]:.1f}; two_link, {a.t_end:g} s, float64", flush=True)
+
+    if "tile" in a.parts:
+        params, dt = draws(a.members), problem.settings.dt
+        print(f"\ntile: {a.members} Monte-Carlo members at dt = {dt:g} s", flush=True)
+        kept = sim.CPU_TILE
+        try:
+            for tile in (256, 128, 64) * 2:
+                sim.CPU_TILE = tile
+                engine.run(params, dt)  # compile
+                wall, cpu = _timed(lambda: engine.run(params, dt))
+                print(f"  CPU_TILE {tile:4d}: wall {wall:6.2f} s  cpu {cpu:6.2f} s  "
+                      f"{a.members * problem.settings.n_steps / wall:.3g} trajectory-steps/s", flush=True)
+        finally:
+            sim.CPU_TILE = kept
+
+    if "rerun" in a.parts:
+        params, dt = draws(a.reruns), problem.settings.dt / 4
+        take = lambda idx: jax.tree.map(lambda x: x[idx], params)
+        ways = {"one batch": [np.arange(a.reruns)], "two halves": np.array_split(np.arange(a.reruns), 2)}
+        print(f"\nrerun: {a.reruns} members at dt = {dt:g} s (the re-run step), Jacobians along the run as "
+              f"verification asks", flush=True)
+        for parts in ways.values():  # compile
+            for idx in parts:
+                engine.run(take(idx), dt, jac_points=problem.step.jac_points)
+        for _ in range(2):
+            for label, parts in ways.items():
+                wall, cpu = _timed(lambda: [engine.run(take(idx), dt, jac_points=problem.step.jac_points)
+                                            for idx in parts])
+                print(f"  {label:10s}: wall {wall:6.2f} s  cpu {cpu:6.2f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
