@@ -112,8 +112,8 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
 
         (nr, row), lin, no = jax.linearize(f, creals, wins, theta, has_aux=True)
         # The residuals (the primal's trigonometry and Jacobian pieces) as whole arrays: fused
-        # into the tangent kernels instead, XLA recomputed them for every direction (12 % of the
-        # run at 256 members).
+        # into the tangent kernels instead, XLA recomputed them for every direction (17 % of the
+        # CPU time at 256 members).
         leaves, tree = jax.tree.flatten(lin)
         tnr, trow = jax.vmap(jax.tree.unflatten(tree, lax.optimization_barrier(leaves)))(tcore, twins, basis)
         new = _join(core_like, nr, no)

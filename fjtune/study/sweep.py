@@ -4,8 +4,7 @@ chunk, and every sample's results (the library half of ``python -m fjtune sweep`
 Samples run as batched :func:`fjtune.sim.simulate.simulate` calls, one per group of chunks
 (:data:`GROUP_MEMBERS`); each finished chunk is stored at once under the config's hash
 (:mod:`.store`), so an interrupted sweep rerun with the same config computes only what is
-missing. ``fjtune.verbs.sweep`` writes the tables,
-the record and the figures.
+missing. ``fjtune.verbs.sweep`` writes the tables, the record and the figures.
 """
 
 from __future__ import annotations
@@ -43,8 +42,8 @@ STORED_NAMES = ("gains", "tau", *RESULT_NAMES)  # a chunk file without one of th
 
 # Chunks computed together, up to this many samples: one simulate call, so the verification's
 # re-runs (a few percent of the members, at a quarter of the step) run as one batch. Per chunk
-# they were batches of ~100 padded to 128, at a fifth of the full batch's rate per member-step.
-# Every member's numbers are its own (the verification sample is a hash of its parameters), so
+# they were batches of ~100 padded to 128: 192 re-runs took 6.82 s as two batches, 6.02 s as one
+# (benchmarks/layout.py, 2026-12-16). Every member's numbers are its own (the verification sample is a hash of its parameters), so
 # a group gives the same numbers as its chunks one by one.
 GROUP_MEMBERS = 16384
 
@@ -124,10 +123,11 @@ def compute_chunks(cfg: Config, job: Prepared, ks: list[int], timings: dict) -> 
     included) and the engine's measures of chunk k's samples}."""
     # The short last chunk is filled with samples from the start (not copies of one): every chunk
     # has one shape and, with Monte-Carlo, as many time signatures, so one program serves all.
-    ids = [np.arange(job.ranges[k].start, job.ranges[k].start + job.chunk_size) % job.grid.n_samples for k in ks]
+    ranges = job.ranges
+    ids = [np.arange(ranges[k].start, ranges[k].start + job.chunk_size) % job.grid.n_samples for k in ks]
     got = compute_samples(cfg, job, np.concatenate(ids), timings)
     at = np.arange(len(ks)) * job.chunk_size
-    return {k: {name: a[i : i + len(job.ranges[k])] for name, a in got.items()} for k, i in zip(ks, at)}
+    return {k: {name: a[i : i + len(ranges[k])] for name, a in got.items()} for k, i in zip(ks, at)}
 
 
 def groups(ks: list[int], chunk_size: int) -> list[list[int]]:
@@ -190,6 +190,7 @@ def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tupl
     if replaced is not None:
         replaced += damaged
     found = _agreed(job, mine, found)
+    reused = [k for k in mine if k in found]
     todo = groups([k for k in mine if k not in found], job.chunk_size)
     bar = None
     if cfg.sim.progress and todo:
@@ -207,7 +208,6 @@ def compute(cfg: Config, job: Prepared, timings: dict, primary: bool, part: tupl
     if bar is not None:
         bar.close()
     computed = [k for ks in todo for k in ks]
-    reused = [k for k in mine if k not in computed]
     done = [found[k] for k in mine]
     return {name: np.concatenate([d[name] for d in done]) for name in done[0]}, computed, reused
 

@@ -172,6 +172,12 @@ METHODS = ("projection", "al")
 ACTIVE = 0.02  # a goal within this (relative) slack of its limit is active: the gradient slides along it
 
 
+def _with_gradient(g: dict, dg: dict) -> list[tuple[float, np.ndarray]]:
+    """(g_k, grad g_k) of the goals that have a gradient (not the failure rate) and a finite value."""
+    return [(float(g[k]), np.asarray(dg[k], float)) for k in g
+            if k != "failure_rate_max" and math.isfinite(g[k]) and np.any(np.asarray(dg[k]) != 0)]
+
+
 def tangent_gradient(grad: Float[np.ndarray, " m"], g: dict, dg: dict, active: float = ACTIVE) -> Float[np.ndarray, " m"]:
     """The objective's gradient without its part across the active goals (g > -``active``)
     that descent would push further over: what the optimiser is fed under
@@ -179,9 +185,8 @@ def tangent_gradient(grad: Float[np.ndarray, " m"], g: dict, dg: dict, active: f
     the whole gradient on a limit it steps across it (that part projected off, nothing is left
     along it); fed this, its moments hold the slide along the limit."""
     grad = np.asarray(grad, float)
-    rows = [np.asarray(dg[k], float) for k in g
-            if k != "failure_rate_max" and math.isfinite(g[k]) and g[k] > -active and np.any(np.asarray(dg[k]) != 0)]
-    rows = [a for a in rows if grad @ a < 0]  # -grad raises g: descent pushes over the limit
+    # -grad raises g: descent pushes over the limit
+    rows = [a for gk, a in _with_gradient(g, dg) if gk > -active and grad @ a < 0]
     if not rows:
         return grad
     A = np.stack(rows)
@@ -197,8 +202,7 @@ def project_linearized(theta: Float[np.ndarray, " m"], proposed: Float[np.ndarra
     part across an active limit is taken off, and an iterate over a limit is pulled back by the
     linearised (Newton) step."""
     lower, upper = (np.asarray(b, float) for b in box)
-    rows = [(float(g[k]), np.asarray(grad[k], float)) for k in g
-            if k != "failure_rate_max" and math.isfinite(g[k]) and np.any(np.asarray(grad[k]) != 0)]
+    rows = _with_gradient(g, grad)
     x = np.clip(np.asarray(proposed, float), lower, upper)
     for _ in range(sweeps):
         moved = False
