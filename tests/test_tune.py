@@ -17,7 +17,7 @@ import pytest
 import fjtune
 from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import GAIN_NAMES
+from fjtune.sim.problem import GAIN_NAMES, StepControl
 from fjtune.tune import TuneConfig, tune
 from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
@@ -38,20 +38,27 @@ def setup(overrides=()):
 
 @pytest.fixture(scope="module")
 def measure_fd():
-    """(a measure function per gradient mode, the base log-gains, the hand-written
-    sensitivities' measures there, central differences of them), shared by both modes' tests."""
+    """(a measure function per gradient mode, the base log-gains, the plain forward run's
+    measures there, central differences of them), shared by both modes' tests. The differences
+    come from ``fjtune.simulate`` at the same fixed step: forward runs alone, not the code that
+    carries the tangents."""
     c, robot, kind, base, settings, train = setup()
     train = train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape))
     make = lambda gradient: sensitivity_fn(robot, kind, settings, train, tuple(range(6)), TRAIN, gradient=gradient)
-    measure = make("sensitivity")
     theta = np.log(np.asarray(base.gains))
+
+    def forward(th):
+        gains = jnp.broadcast_to(jnp.exp(jnp.asarray(th)), train.gains.shape)
+        return fjtune.simulate(robot, train.replace(gains=gains), controller=kind, settings=settings,
+                               step=StepControl(auto=False, verify=False)).metrics
+
     h = 1e-5  # in log-gain: truncation ~h^2, rounding ~1e-16 / h, both far below the tolerance
     fd = {name: np.zeros((TRAIN, 6)) for name in ("rms_error", "rms_torque")}
     for j in range(6):
-        up, dn = measure(theta + h * np.eye(6)[j]), measure(theta - h * np.eye(6)[j])
+        up, dn = forward(theta + h * np.eye(6)[j]), forward(theta - h * np.eye(6)[j])
         for name in fd:
-            fd[name][:, j] = (np.asarray(getattr(up, name)) - np.asarray(getattr(dn, name))) / (2 * h)
-    return make, theta, measure(theta), fd
+            fd[name][:, j] = (up[name] - dn[name]) / (2 * h)
+    return make, theta, forward(theta), fd
 
 
 @pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
@@ -60,8 +67,8 @@ def test_gradients_match_central_differences(gradient, measure_fd):
     s = make(gradient)(theta)
     assert np.all(np.asarray(s.ok))
     for name, d in fd.items():
-        # jacfwd's primal is the plain forward run: the sensitivities' primal must be the same.
-        np.testing.assert_allclose(getattr(s, name), getattr(s0, name), rtol=1e-12)
+        # Both modes' primal is the plain forward run's.
+        np.testing.assert_allclose(getattr(s, name), s0[name], rtol=1e-12)
         ad = np.asarray(getattr(s, f"d_{name}"))
         for j in range(6):
             scale = np.max(np.abs(d[:, j]))
