@@ -1,6 +1,6 @@
 """Tuning against real actuators (issue 11's targets), measured from the command line.
 
-    python benchmarks/goals.py [--factor 1.5] [--front 5] [--front-steps 40]
+    python benchmarks/goals.py [--factor 1.5] [--front 5] [--front-steps 40] [--parts goal front tpe] [--seed 0]
 
 1. The hard goal: the paper gains' held-out mean peak torque P (two_link, the tuner's 64
    held-out draws), then ``python -m fjtune tune +experiment=two_link
@@ -12,6 +12,10 @@
    >= 90 % of its error reduction (it does not rely on torque it does not have).
 3. The trade-off front: ``tune.front=N tune.random_search=true`` (random search at the same
    budget in forward runs beside it), timed. Target: >= 5 points in <= 15 min.
+4. (``--parts tpe``) Optuna's TPE under the same hard goal, as a Hydra user runs it
+   (``hydra/sweeper=fjtune_optuna tune.mode=evaluate tune.peak_torque_max=<limit>``), at the
+   goal run's budget in forward runs (its evaluations x (1 + free gains), read from
+   results/tune/two_link_goal/tune.json), its best trial checked on the same held-out draws.
 
 Both runs are kept in results/tune/ (two_link_goal/, two_link_front/): ``python -m fjtune
 report`` draws the front from two_link_front/front.json.
@@ -67,7 +71,8 @@ def main() -> None:
     ap.add_argument("--factor", type=float, default=1.5, help="the limit, x the paper gains' held-out mean peak")
     ap.add_argument("--front", type=int, default=5)
     ap.add_argument("--front-steps", type=int, default=None, help="tune.front_steps (default: tune.steps)")
-    ap.add_argument("--parts", nargs="*", default=["goal", "front"], choices=["goal", "front"])
+    ap.add_argument("--parts", nargs="*", default=["goal", "front", "tpe"], choices=["goal", "front", "tpe"])
+    ap.add_argument("--seed", type=int, default=0, help="the TPE sampler's seed")
     ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "goals.json")
     a = ap.parse_args()
 
@@ -129,6 +134,26 @@ def main() -> None:
             rs = (f"rms_error {r['rms_error']:.4g} worst peak {r['peak_torque_worst']:.4g}" if r.get("gains")
                   else "no design")
             print(f"  peak <= {p['peak_torque_max']:8.4g}: tuned {tuned}; random search {rs}")
+    if "tpe" in a.parts:
+        from optuna_study import optuna_search
+
+        rec = json.loads((runs / "two_link_goal" / "tune.json").read_text())
+        free = 6 - len(rec["config"]["freeze"])
+        budget = rec["training"]["evaluations"] * (1 + free)
+        study = optuna_search([f"tune.peak_torque_max={limit}"], budget, a.seed)
+        got = _heldout([], {"tpe": study["gains"]})["tpe"]
+        tuned = (rec.get("tuned") or {}).get("heldout")
+        out["tpe"] = {"trials": budget, "wall_s": study["wall_s"], "value": study["value"],
+                      "feasible_on_training": study["record"]["feasible"], "gains": list(map(float, study["gains"])),
+                      "heldout": got, "values": study["values"]}
+        print(f"\nOptuna TPE under peak torque <= {limit:.4g} Nm: {budget} trials (the goal run's "
+              f"{rec['training']['evaluations']} evaluations x {1 + free}) in {study['wall_s']:.0f} s; best trial "
+              f"{'meets' if study['record']['feasible'] else 'MISSES'} the goal on the training draws")
+        print(f"  held out: mean RMS error {got['rms_error']:.4g} rad ({base['rms_error'] / got['rms_error']:.2f}x lower "
+              f"than the paper gains'), worst peak torque {got['peak_torque_worst']:.4g} Nm "
+              f"({'within' if got['peak_torque_worst'] <= limit else 'OVER'} the limit)"
+              + (f"; the tuner's design: {tuned['rms_error']:.4g} rad ({base['rms_error'] / tuned['rms_error']:.2f}x), "
+                 f"worst peak {tuned['peak_torque_worst']:.4g} Nm" if tuned else ""))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1, default=float))
 

@@ -42,6 +42,8 @@ import threading
 import time
 from pathlib import Path
 
+from optuna_study import optuna_search
+
 REPO = Path(__file__).resolve().parent.parent
 PARTS = ("grad", "naive", "tune", "tradeoff")
 
@@ -190,7 +192,7 @@ def tuning(a) -> dict:
     cloud = random_search(robot, kind, settings, train, res.space, res.objective, budget, seed=a.seed)
     random_s = time.perf_counter() - t0
     best = int(np.argmin(cloud.cost))
-    optuna = optuna_search(a, budget)
+    optuna = optuna_search([f"sim.t_end={a.t_end}", f"tune.train_seeds={a.train}"], budget, a.seed)
     gains = {"paper": res.start, "tuned": res.gains, "random": cloud.gains[best], "optuna": optuna["gains"]}
     heldout, _, _ = heldout_runs(robot, kind, settings, base, held, gains)
     tuned_cost = res.descent.cost
@@ -205,33 +207,6 @@ def tuning(a) -> dict:
             "optuna_values": optuna["values"],
             "skipped": res.descent.skipped, "gains": {k: list(map(float, v)) for k, v in gains.items()},
             "results": heldout}
-
-
-def optuna_search(a, trials: int) -> dict:
-    """Optuna's TPE as a Hydra user runs it: ``python -m fjtune tune -m hydra/sweeper=fjtune_optuna
-    tune.mode=evaluate`` on the tuning part's problem (the same training draws, horizon and
-    normalised objective), ``trials`` trials, the sampler seeded with --seed; the best trial's
-    gains and value, every trial's value in order, the command's wall time."""
-    import numpy as np
-
-    from fjtune.sim.problem import GAIN_NAMES
-
-    with tempfile.TemporaryDirectory() as tmp:
-        sweep = Path(tmp) / "study"
-        cmd = [sys.executable, "-m", "fjtune", "tune", "-m", "+experiment=two_link", f"sim.t_end={a.t_end}",
-               f"tune.train_seeds={a.train}", "sim.progress=false", "hydra/sweeper=fjtune_optuna", "tune.mode=evaluate",
-               f"hydra.sweeper.n_trials={trials}", f"hydra.sweeper.sampler.seed={a.seed}", f"hydra.sweep.dir={sweep}"]
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        wall = time.perf_counter() - t0
-        if p.returncode:
-            raise SystemExit(f"optuna study failed ({p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
-        jobs = sorted((d for d in sweep.iterdir() if d.name.isdigit()), key=lambda d: int(d.name))
-        records = [json.loads((d / "evaluate.json").read_text()) for d in jobs]
-    values = [r["value"] for r in records]
-    best = records[int(np.argmin(values))]
-    return {"gains": np.array([best["gains"][g] for g in GAIN_NAMES]), "value": best["value"], "values": values,
-            "wall_s": wall}
 
 
 def tradeoff(a) -> dict:

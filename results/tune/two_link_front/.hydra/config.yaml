@@ -176,12 +176,13 @@ tune:
   peak_torque_max: null
   rms_torque_max: null
   failure_rate_max: null
-  goal_margin: 0.05
+  goal_margin: 0.1
+  goal_method: projection
   al_rho: 10.0
   al_every: 10
   heldout_candidates: 5
   front: 5
-  front_min: 1.0
+  front_min: 1.1
   front_max: 4.0
   front_steps: null
   random_search: true
