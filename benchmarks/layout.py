@@ -29,6 +29,13 @@ def _timed(fn) -> tuple[float, float]:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="*", default=["tile", "rerun"], choices=["tile", "rerun"])
+    ap.add_argument("--members", type=int, default=2048)
+    ap.add_argument("--reruns", type=int, default=192)
+    ap.add_argument("--t-end", type=float, default=2.0)
+    a = ap.parse_args()  # before configuring JAX: --help and bad arguments start nothing
+
     import jax
 
     import fjtune
@@ -36,13 +43,6 @@ def main() -> None:
     fjtune.configure()
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", nargs="*", default=["tile", "rerun"], choices=["tile", "rerun"])
-    ap.add_argument("--members", type=int, default=2048)
-    ap.add_argument("--reruns", type=int, default=192)
-    ap.add_argument("--t-end", type=float, default=2.0)
-    a = ap.parse_args()
     problem = fjtune.load("two_link", f"sim.t_end={a.t_end}")
     engine = sim.Engine(problem.robot, problem.controller, problem.settings)
     draws = lambda n: draw(problem.params, problem.config.montecarlo, problem.config.seed, np.arange(n))

@@ -17,7 +17,7 @@ import pytest
 import fjtune
 from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import GAIN_NAMES, StepControl
+from fjtune.sim.problem import GAIN_NAMES, StepControl, with_gains
 from fjtune.tune import TuneConfig, tune
 from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
@@ -48,8 +48,7 @@ def measure_fd():
     theta = np.log(np.asarray(base.gains))
 
     def forward(th):
-        gains = jnp.broadcast_to(jnp.exp(jnp.asarray(th)), train.gains.shape)
-        return fjtune.simulate(robot, train.replace(gains=gains), controller=kind, settings=settings,
+        return fjtune.simulate(robot, with_gains(train, np.exp(th)), controller=kind, settings=settings,
                                step=StepControl(auto=False, verify=False)).metrics
 
     h = 1e-5  # in log-gain: truncation ~h^2, rounding ~1e-16 / h, both far below the tolerance
