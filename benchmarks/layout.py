@@ -1,12 +1,18 @@
-"""Two layout choices of the engine, each measured beside its alternative in the same process.
+"""Layout and compile choices of the engine, each measured beside its alternative in the same process.
 
-    python benchmarks/layout.py [--parts tile rerun] [--members 2048] [--reruns 192] [--t-end 2]
+    python benchmarks/layout.py [--parts tile rerun emitters] [--members 2048] [--reruns 192]
+                                [--tangent-members 128] [--t-end 2]
 
 tile: ``sim.simulate.CPU_TILE`` (members per CPU device and compiled call) at 256, 128 and 64
     on the same Monte-Carlo batch (two_link, both CPU devices), each compiled before it is timed.
 rerun: what a sweep's grouping of chunks buys the verification: ``--reruns`` members at a
     quarter of the accuracy step (the re-run step) as one batch and as two halves (two chunks
     verified apart), compiled before they are timed.
+emitters: ``sim.compiler.OPTIONS`` (XLA:CPU's classic elemental emitter) against XLA's default
+    fusion emitters, for the engine's forward run (``--members`` Monte-Carlo members through
+    ``Engine.run``, both CPU devices) and the tuner's forward sensitivities (six log-gains,
+    ``--tangent-members`` members through ``tune.sensitivity.sensitivity_fn``); the numbers of
+    the two compilations are compared too.
 
 Prints wall and CPU seconds per run; every configuration runs twice, alternating, so drift in
 the machine's speed shows as a difference between the two rounds.
@@ -30,9 +36,10 @@ def _timed(fn) -> tuple[float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", nargs="*", default=["tile", "rerun"], choices=["tile", "rerun"])
+    ap.add_argument("--parts", nargs="*", default=["tile", "rerun", "emitters"], choices=["tile", "rerun", "emitters"])
     ap.add_argument("--members", type=int, default=2048)
     ap.add_argument("--reruns", type=int, default=192)
+    ap.add_argument("--tangent-members", type=int, default=128)
     ap.add_argument("--t-end", type=float, default=2.0)
     a = ap.parse_args()  # before configuring JAX: --help and bad arguments start nothing
 
@@ -78,6 +85,51 @@ def main() -> None:
                 wall, cpu = _timed(lambda: [engine.run(take(idx), dt, jac_points=problem.step.jac_points)
                                             for idx in parts])
                 print(f"  {label:10s}: wall {wall:6.2f} s  cpu {cpu:6.2f} s", flush=True)
+
+    if "emitters" in a.parts:
+        emitters(a, problem, engine, draws(a.members), draws(a.tangent_members))
+
+
+def emitters(a, problem, engine, params, train) -> None:
+    import jax
+
+    from fjtune.sim import compiler, forward
+    from fjtune.sim import simulate as sim
+    from fjtune.tune import sensitivity
+
+    settings, dt = problem.settings, problem.settings.dt
+    variants = {"classic emitter (OPTIONS)": compiler.OPTIONS, "fusion emitters (XLA's default)": None}
+    print(f"\nemitters: forward run of {a.members} Monte-Carlo members; forward sensitivities (six log-gains) "
+          f"of {a.tangent_members}", flush=True)
+    kept = sim._run, sensitivity._tangent_run
+    theta = np.log(np.asarray(problem.params.gains))
+    runs, outs = {}, {}
+    try:
+        for label, opts in variants.items():
+            sim._run = jax.jit(forward.run, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"),
+                               compiler_options=opts)
+            sensitivity._tangent_run = jax.jit(sensitivity.tangent.run,
+                                               static_argnames=("stepper", "shared_delays", "param_fn"),
+                                               compiler_options=opts)
+            fwd = (sim._run, lambda: engine.run(params, dt)[0])
+            sens = sensitivity.sensitivity_fn(problem.robot, problem.controller, settings, train, tuple(range(6)),
+                                              a.tangent_members)
+            runs[label] = (fwd, (sensitivity._tangent_run, lambda sens=sens: sens(theta)))
+            outs[label] = (runs[label][0][1](), runs[label][1][1]())  # compile
+        for _ in range(2):
+            for label, ((run_f, fwd), (run_t, sens)) in runs.items():
+                sim._run, sensitivity._tangent_run = run_f, run_t
+                wf, cf = _timed(fwd)
+                ws, cs = _timed(sens)
+                print(f"  {label:32s} forward: wall {wf:6.2f} s cpu {cf:6.2f} s   sensitivities: wall {ws:6.2f} s "
+                      f"cpu {cs:6.2f} s", flush=True)
+    finally:
+        sim._run, sensitivity._tangent_run = kept
+    (f0, s0), (f1, s1) = outs.values()
+    rel = lambda x, y: float(np.nanmax(np.abs(x - y) / np.maximum(np.abs(y), 1e-300)))
+    print(f"  largest relative difference: forward measures {max(rel(f0[k], f1[k]) for k in ('rms_error', 'peak_torque')):.1e}, "
+          f"sensitivities {max(rel(getattr(s0, k), getattr(s1, k)) for k in ('d_rms_error', 'd_smooth_peak')):.1e}",
+          flush=True)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 from optuna_study import optuna_search
@@ -111,7 +112,7 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from fjtune.sim import forward, tangent
+    from fjtune.sim import compiler, forward, tangent
     from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune import objective
@@ -131,17 +132,20 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
         e, u = m["rms_error"], m["rms_torque"]
         return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
+    # The engine's own compile options: an outer jit's options are the ones XLA sees.
+    jit = partial(jax.jit, compiler_options=compiler.OPTIONS)
     if kind == "forward":
-        run = jax.jit(lambda p: forward.run(stepper, p, rows, idx, shared_delays=True)[0])
+        run = jit(lambda p: forward.run(stepper, p, rows, idx, shared_delays=True)[0])
         r = _timed(lambda: run.lower(params).compile(), lambda c: c(params))
     elif kind == "sensitivity":
-        run = jax.jit(lambda th: tangent.run(stepper, params, rows, idx, th, shared_delays=True, param_fn=set_gains))
+        run = jit(lambda th: tangent.run(stepper, params, rows, idx, th, shared_delays=True, param_fn=set_gains))
         r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
     elif kind == "jacfwd":
-        run = jax.jit(lambda th: GRADIENTS["jacfwd"](stepper, params, rows, idx, th, True, free))
+        jacfwd = GRADIENTS["jacfwd"].__wrapped__  # the function under the engine's own top-level jit
+        run = jit(lambda th: jacfwd(stepper, params, rows, idx, th, True, free))
         r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
     elif kind == "grad":
-        f = jax.jit(jax.grad(cost))
+        f = jit(jax.grad(cost))
         r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
     else:
         raise ValueError(kind)

@@ -74,6 +74,23 @@ def test_gradients_match_central_differences(gradient, measure_fd):
             assert np.max(np.abs(ad[:, j] - d[:, j])) <= 1e-4 * scale, (name, GAIN_NAMES[j], ad[:, j], d[:, j])
 
 
+@pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
+def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
+    """Only theta changes from one evaluation to the next: no trace and no compile per call (a
+    fresh closure as a static argument had made each evaluation trace, lower and fetch its
+    program again)."""
+    from fjtune.tune import sensitivity
+
+    make, theta, _, _ = measure_fd
+    fn = make(gradient)
+    program = {"sensitivity": sensitivity._tangent_run, "jacfwd": sensitivity._by_jacfwd}[gradient]
+    first = fn(theta)
+    size = program._cache_size()
+    second = fn(theta + 0.01)
+    assert program._cache_size() == size
+    assert np.all(np.isfinite(second.d_rms_error)) and not np.array_equal(first.d_rms_error, second.d_rms_error)
+
+
 # ---- the loop on a toy problem (no simulation) -------------------------------------------
 
 

@@ -30,7 +30,7 @@ from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import float64_scope, release_programs_if_crowded
-from . import forward, shard, stability, verify
+from . import compiler, forward, shard, stability, verify
 from .closed_loop import ClosedLoop
 from .configured import Problem
 from .inputs import check_batch
@@ -151,8 +151,8 @@ class Engine:
             placed, rows = shard.place(chunk, rows)
             if idx is not None:
                 idx = shard.place(idx)[0]
-            launched.append((m, forward.run(st, placed, rows, idx, shared_delays=shared,
-                                            save_stride=stride, jac_points=jac_points)))
+            launched.append((m, _run(st, placed, rows, idx, shared_delays=shared, save_stride=stride,
+                                     jac_points=jac_points)))
         pieces = []
         for m, out in launched:
             met, traj, jac = shard.fetch(out)
@@ -176,9 +176,14 @@ class Engine:
             placed, rows = shard.place(chunk, rows)
             if idx is not None:
                 idx = shard.place(idx)[0]
-            jac = np.asarray(shard.fetch(forward.start_jacobians(st, placed, rows, idx, points=points)))[:, :m]
+            jac = np.asarray(shard.fetch(_start_jacobians(st, placed, rows, idx, points=points)))[:, :m]
             out.append(np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
         return np.concatenate(out)
+
+
+# The engine's launches (compile options only at the top level: see .compiler).
+_run = compiler.top_level(forward.run, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"))
+_start_jacobians = compiler.top_level(forward.start_jacobians, static_argnames=("stepper", "points"))
 
 
 def simulate(

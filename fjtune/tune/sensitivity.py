@@ -10,6 +10,7 @@ against central differences in the tests.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from functools import partial
 
@@ -22,7 +23,7 @@ from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
-from ..sim import forward, shard, tangent
+from ..sim import compiler, forward, shard, tangent
 from ..sim.closed_loop import ClosedLoop
 from ..sim.problem import SimParams, SimSettings, batch_size, padded_chunks
 from ..sim.simulate import _delay_keys, _reference_rows
@@ -45,8 +46,13 @@ class Sensitivity:
     d_smooth_peak: Float[Array, "B m"]
 
 
+@functools.cache
 def log_gains_setter(free: tuple[int, ...]) -> Callable:
-    """``param_fn(p, theta)``: batch-last params with the gains ``free`` set to exp(theta)."""
+    """``param_fn(p, theta)``: batch-last params with the gains ``free`` set to exp(theta).
+
+    One function per ``free`` (cached): it is a static argument of the compiled sensitivities,
+    and a new closure per call made every evaluation trace, lower and fetch its program again
+    (8.6 s of a 16-member, 0.1 s evaluation on 12-16)."""
     idx = jnp.asarray(free, jnp.int32)
 
     def set_gains(p: SimParams, theta):
@@ -63,12 +69,15 @@ def _sensitivity(out: dict) -> Sensitivity:
                        d_smooth_peak=out["d_smooth_peak"])
 
 
+_tangent_run = compiler.top_level(tangent.run, static_argnames=("stepper", "shared_delays", "param_fn"))
+
+
 def _by_tangents(stepper, params, rows, idx, theta, shared, free):
-    return _sensitivity(tangent.run(stepper, params, rows, idx, theta, shared_delays=shared,
-                                    param_fn=log_gains_setter(free)))
+    return _sensitivity(_tangent_run(stepper, params, rows, idx, theta, shared_delays=shared,
+                                     param_fn=log_gains_setter(free)))
 
 
-@partial(jax.jit, static_argnums=(0, 5, 6))
+@partial(compiler.top_level, static_argnums=(0, 5, 6))
 def _by_jacfwd(stepper, params, rows, idx, theta, shared, free):
     set_gains = log_gains_setter(free)
     to_last = lambda a: jnp.moveaxis(a, 0, -1)

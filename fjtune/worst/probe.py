@@ -32,7 +32,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..model.robots import Robot
-from ..sim import forward, shard
+from ..sim import compiler, forward, shard
 from ..sim.problem import SimParams, SimSettings
 from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
@@ -127,7 +127,7 @@ class Probe:
         return center, cut(dsmooth)
 
 
-@partial(jax.jit, static_argnames=("stepper", "box", "measure", "power", "stride", "shared"))
+@partial(compiler.top_level, static_argnames=("stepper", "box", "measure", "power", "stride", "shared"))
 def _jvp_run(stepper, box: Box, measure: str, power: int, stride: int, shared: bool, base: SimParams, rows, idx,
              window: Float[Array, " T"], z: Float[Array, "B d"], tangent: Float[Array, "B d"]):
     """((stand-in, true measure, status), d stand-in along ``tangent``) of every member."""
