@@ -173,7 +173,7 @@ tune:
   min_delta: 0.001
   gradient: sensitivity
   chunk_size: null
-  peak_torque_max: 69.6207626616837
+  peak_torque_max: 69.62076266168373
   rms_torque_max: null
   failure_rate_max: null
   goal_margin: 0.1

@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/wt11/results/tune/two_link_goal
+    dir: /work/main/results/tune/two_link_goal
   sweep:
     dir: results/runs/multirun/${hydra:job.name}/${name}/${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra:job.num}
@@ -113,17 +113,17 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/wt11/results/tune/two_link_goal
+    - hydra.run.dir=/work/main/results/tune/two_link_goal
     - hydra.job.name=tune
     - hydra.mode=RUN
     task:
     - +experiment=two_link
-    - tune.peak_torque_max=69.6207626616837
+    - tune.peak_torque_max=69.62076266168373
     - sim.progress=false
   job:
     name: tune
     chdir: false
-    override_dirname: +experiment=two_link,sim.progress=false,tune.peak_torque_max=69.6207626616837
+    override_dirname: +experiment=two_link,sim.progress=false,tune.peak_torque_max=69.62076266168373
     id: ???
     num: ???
     config_name: config
@@ -137,21 +137,21 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/wt11
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/wt11/conf
+    - path: /work/main/conf
       schema: file
       provider: main
-    - path: /work/wt11/sweeps
+    - path: /work/main/sweeps
       schema: file
       provider: hydra.searchpath in main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/wt11/results/tune/two_link_goal
+    output_dir: /work/main/results/tune/two_link_goal
     choices:
       experiment: two_link
       sweep: gain_scale

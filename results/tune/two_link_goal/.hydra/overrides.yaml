@@ -1,3 +1,3 @@
 - +experiment=two_link
-- tune.peak_torque_max=69.6207626616837
+- tune.peak_torque_max=69.62076266168373
 - sim.progress=false
