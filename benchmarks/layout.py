@@ -91,36 +91,32 @@ def main() -> None:
 
 
 def emitters(a, problem, engine, params, train) -> None:
-    import jax
-
-    from fjtune.sim import compiler, forward
+    from fjtune.sim import compiler, forward, tangent
     from fjtune.sim import simulate as sim
     from fjtune.tune import sensitivity
 
-    settings, dt = problem.settings, problem.settings.dt
-    variants = {"classic emitter (OPTIONS)": compiler.OPTIONS, "fusion emitters (XLA's default)": None}
     print(f"\nemitters: forward run of {a.members} Monte-Carlo members; forward sensitivities (six log-gains) "
           f"of {a.tangent_members}", flush=True)
-    kept = sim._run, sensitivity._tangent_run
+    # The engine's two launches under each option set (module globals, looked up at each call).
+    programs = {label: (compiler.top_level(forward.run, options=opts, static_argnames=forward.RUN_STATIC),
+                        compiler.top_level(tangent.run, options=opts, static_argnames=tangent.STATIC))
+                for label, opts in (("classic emitter (OPTIONS)", compiler.OPTIONS),
+                                    ("fusion emitters (XLA's default)", None))}
+    sens = sensitivity.sensitivity_fn(problem.robot, problem.controller, problem.settings, train, tuple(range(6)),
+                                      a.tangent_members)
     theta = np.log(np.asarray(problem.params.gains))
-    runs, outs = {}, {}
+    forward_run = lambda: engine.run(params, problem.settings.dt)[0]
+    kept = sim._run, sensitivity._tangent_run
+    outs = {}
     try:
-        for label, opts in variants.items():
-            sim._run = jax.jit(forward.run, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"),
-                               compiler_options=opts)
-            sensitivity._tangent_run = jax.jit(sensitivity.tangent.run,
-                                               static_argnames=("stepper", "shared_delays", "param_fn"),
-                                               compiler_options=opts)
-            fwd = (sim._run, lambda: engine.run(params, dt)[0])
-            sens = sensitivity.sensitivity_fn(problem.robot, problem.controller, settings, train, tuple(range(6)),
-                                              a.tangent_members)
-            runs[label] = (fwd, (sensitivity._tangent_run, lambda sens=sens: sens(theta)))
-            outs[label] = (runs[label][0][1](), runs[label][1][1]())  # compile
+        for label, launches in programs.items():
+            sim._run, sensitivity._tangent_run = launches
+            outs[label] = forward_run(), sens(theta)  # compile
         for _ in range(2):
-            for label, ((run_f, fwd), (run_t, sens)) in runs.items():
-                sim._run, sensitivity._tangent_run = run_f, run_t
-                wf, cf = _timed(fwd)
-                ws, cs = _timed(sens)
+            for label, launches in programs.items():
+                sim._run, sensitivity._tangent_run = launches
+                wf, cf = _timed(forward_run)
+                ws, cs = _timed(lambda: sens(theta))
                 print(f"  {label:32s} forward: wall {wf:6.2f} s cpu {cf:6.2f} s   sensitivities: wall {ws:6.2f} s "
                       f"cpu {cs:6.2f} s", flush=True)
     finally:
@@ -130,7 +126,6 @@ def emitters(a, problem, engine, params, train) -> None:
     print(f"  largest relative difference: forward measures {max(rel(f0[k], f1[k]) for k in ('rms_error', 'peak_torque')):.1e}, "
           f"sensitivities {max(rel(getattr(s0, k), getattr(s1, k)) for k in ('d_rms_error', 'd_smooth_peak')):.1e}",
           flush=True)
-
 
 if __name__ == "__main__":
     main()

@@ -25,7 +25,7 @@ import jax
 OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
-def top_level(fn: Callable, **jit_kwargs) -> Callable:
-    """``fn`` (jitted or not) as a top-level jit with :data:`OPTIONS`; call it only outside
-    other jits."""
-    return jax.jit(fn, compiler_options=OPTIONS, **jit_kwargs)
+def top_level(fn: Callable, *, options: dict | None = OPTIONS, **jit_kwargs) -> Callable:
+    """``fn`` (jitted or not) as a top-level jit with ``options`` (default :data:`OPTIONS`;
+    None: XLA's defaults); call it only outside other jits."""
+    return jax.jit(fn, compiler_options=options, **jit_kwargs)

@@ -62,7 +62,12 @@ def _record(stepper: Stepper, carry: Carry, qr) -> dict:
             "qr": jnp.broadcast_to(qr, y.q1.shape)}
 
 
-@partial(jax.jit, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"))
+# The static arguments of run and start_jacobians (also for the launches that jit around them).
+RUN_STATIC = ("stepper", "shared_delays", "save_stride", "jac_points")
+START_STATIC = ("stepper", "points")
+
+
+@partial(jax.jit, static_argnames=RUN_STATIC)
 def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, shared_delays: bool,
         save_stride: int = 0, jac_points: int = 0):
     """Simulate the batch ``params`` (leading batch axis B).
@@ -136,7 +141,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     return out, traj, jacs
 
 
-@partial(jax.jit, static_argnames=("stepper", "points"))
+@partial(jax.jit, static_argnames=START_STATIC)
 def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, points: int = 3):
     """The Jacobians that choose the step before a run: at t = 0, and with the initial state
     held at ``points`` times along the run (theta(t) moves the spectrum; the state's share is

@@ -182,8 +182,8 @@ class Engine:
 
 
 # The engine's launches (compile options only at the top level: see .compiler).
-_run = compiler.top_level(forward.run, static_argnames=("stepper", "shared_delays", "save_stride", "jac_points"))
-_start_jacobians = compiler.top_level(forward.start_jacobians, static_argnames=("stepper", "points"))
+_run = compiler.top_level(forward.run, static_argnames=forward.RUN_STATIC)
+_start_jacobians = compiler.top_level(forward.start_jacobians, static_argnames=forward.START_STATIC)
 
 
 def simulate(

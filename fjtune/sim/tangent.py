@@ -66,7 +66,10 @@ def _smooth(acc: metrics.Accumulator) -> dict:
     return {"rms_error": e, "rms_torque": u, "smooth_peak": metrics.smooth_peak(acc)}
 
 
-@partial(jax.jit, static_argnames=("stepper", "shared_delays", "param_fn"))
+STATIC = ("stepper", "shared_delays", "param_fn")  # run's static arguments (also for jits around it)
+
+
+@partial(jax.jit, static_argnames=STATIC)
 def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta, *, shared_delays: bool,
         param_fn: Callable):
     """The batch ``params`` (leading axis B) at ``theta`` (m,): (measures, their derivatives).

@@ -69,7 +69,7 @@ def _sensitivity(out: dict) -> Sensitivity:
                        d_smooth_peak=out["d_smooth_peak"])
 
 
-_tangent_run = compiler.top_level(tangent.run, static_argnames=("stepper", "shared_delays", "param_fn"))
+_tangent_run = compiler.top_level(tangent.run, static_argnames=tangent.STATIC)
 
 
 def _by_tangents(stepper, params, rows, idx, theta, shared, free):
