@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -128,6 +129,10 @@ def main() -> None:
         made = sum(p.get("gains") is not None for p in front["front"])
         print(f"\nfront: {made} of {a.front} points with a design in {wall:.0f} s (target >= 5 in <= 900 s); "
               f"random search {front.get('random_search', {}).get('candidates')} candidates beside it")
+        sec = front.get("seconds", {})
+        print(f"  of which: the start's held-out runs {sec.get('start', math.nan):.0f} s, the {a.front} tunings "
+              f"{sec.get('front', math.nan):.0f} s, random search with its held-out runs "
+              f"{sec.get('random_search', math.nan):.0f} s (the rest: start-up, compiling the first programs, writing)")
         for p, r in zip(front["front"], front.get("random_search", {}).get("points", [{}] * a.front)):
             tuned = (f"rms_error {p['rms_error']:.4g} worst peak {p['peak_torque_worst']:.4g}" if p.get("gains")
                      else "no design")

@@ -7,6 +7,7 @@ CLI run, so that they share its compiled programs.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -89,6 +90,48 @@ def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     second = fn(theta + 0.01)
     assert program._cache_size() == size
     assert np.all(np.isfinite(second.d_rms_error)) and not np.array_equal(first.d_rms_error, second.d_rms_error)
+
+
+def _loop_copies(hlo: str, shape: str) -> list[str]:
+    """The copies of an array of ``shape`` (a regex) made inside a loop's body: once per step."""
+    bodies = set(re.findall(r"body=%?([\w.\-]+)", hlo))
+    found, computation = [], None
+    for line in hlo.splitlines():
+        if line and not line[0].isspace() and line.rstrip().endswith("{"):
+            computation = line.split()[1 if line.startswith("ENTRY") else 0].lstrip("%")
+        elif computation in bodies and re.search(rf"= {shape}\{{[^}}]*\}} copy\(", line):
+            found.append(f"{computation}: {line.strip()[:120]}")
+    return found
+
+
+@pytest.mark.parametrize("program", ["forward", "sensitivity", "jacfwd"])
+def test_no_compiled_step_copies_the_delay_buffer(program):
+    """The delay buffer (buffer_len x 6n x B, and its tangents) is written in place in every
+    step of every launch: the forward run, the sensitivities and jax.jacfwd of the forward run.
+    Reads at the top of a step that only a derivative used were not ordered before the write,
+    and XLA copied the whole buffer twice in every step of jacfwd (found on 12-16); the step now
+    carries its windows from the step before."""
+    import jax
+
+    from fjtune.sim import simulate
+    from fjtune.sim.simulate import Engine, _reference_rows
+    from fjtune.tune import sensitivity
+
+    c, robot, kind, base, settings, train = setup(["sim.t_end=0.05"])
+    params = jax.tree.map(lambda a: np.asarray(a, np.float64), with_gains(train, base.gains))
+    stepper = Engine(robot, kind, settings).stepper(settings.dt)
+    rows, idx = _reference_rows(params)
+    theta, free = jnp.log(jnp.asarray(base.gains)), tuple(range(6))
+    lowered = {
+        "forward": lambda: simulate._run.lower(stepper, params, rows, idx, shared_delays=True),
+        "sensitivity": lambda: sensitivity._tangent_run.lower(stepper, params, rows, idx, theta, shared_delays=True,
+                                                              param_fn=sensitivity.log_gains_setter(free)),
+        "jacfwd": lambda: sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free),
+    }[program]
+    hlo = lowered().compile().as_text()
+    shape = rf"f64\[(?:\d+,)*{settings.buffer_len}(?:,\d+)+,{TRAIN}\]"  # the buffer or its tangents, any axis order
+    assert re.search(shape, hlo) and "body=" in hlo, "no buffer of that shape, or no loop, in the program"
+    assert not _loop_copies(hlo, shape)
 
 
 # ---- the loop on a toy problem (no simulation) -------------------------------------------

@@ -101,23 +101,25 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
         table = _select_rows(reference_table(loop, ref_rows, carry.k, steps, h), shared, ref_idx)
         refs = (jax.tree.map(lambda a: a[:, 0], table), jax.tree.map(lambda a: a[:, 1], table))  # (half, end)
 
-        def one(cr, r):
-            return stepper.step(c, cr, r), None
+        def one(state, r):
+            return stepper.step(c, *state, r), None
 
+        state = (carry, stepper.windows(c, carry.buf, carry.k))
         if save:
             blocks, tail = divmod(steps, save_stride)
 
-            def block(cr, rs):
-                cr, _ = lax.scan(one, cr, rs)
-                return cr, _record(stepper, cr, rs[1].qr[-1])
+            def block(state, rs):
+                state, _ = lax.scan(one, state, rs)
+                return state, _record(stepper, state[0], rs[1].qr[-1])
 
             split = lambda a: a[: blocks * save_stride].reshape((blocks, save_stride) + a.shape[1:])
-            carry, ys = lax.scan(block, carry, jax.tree.map(split, refs))
+            state, ys = lax.scan(block, state, jax.tree.map(split, refs))
             if tail:
-                carry, _ = lax.scan(one, carry, jax.tree.map(lambda a: a[blocks * save_stride :], refs))
+                state, _ = lax.scan(one, state, jax.tree.map(lambda a: a[blocks * save_stride :], refs))
         else:
-            carry, _ = lax.scan(one, carry, refs)
+            state, _ = lax.scan(one, state, refs)
             ys = None
+        carry = state[0]
         if jac_points:
             hit = samples == index
             last = jax.tree.map(lambda a: a[-1], refs[1])

@@ -159,10 +159,16 @@ class Stepper:
         )
 
     # -- one step ----------------------------------------------------------------------------
-    def step(self, c: Constants, carry: Carry, refs: tuple[RefSample, RefSample]) -> Carry:
-        """Advance every member by dt; ``refs``: reference samples at t + dt/2 and t + dt."""
-        new, row = self.advance(c, dataclasses.replace(carry, buf=None), self.windows(c, carry.buf, carry.k), refs)
-        return dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row))
+    def step(self, c: Constants, carry: Carry, wins, refs: tuple[RefSample, RefSample]):
+        """Advance every member by dt: (the carry at t + dt, the next step's :meth:`windows`).
+
+        ``wins``: this step's windows, fetched by the step before after its write; ``refs``:
+        reference samples at t + dt/2 and t + dt. Read at the top of the step instead, the
+        reads would not be ordered before the write whenever only a derivative uses them (under
+        ``jax.jacfwd``), and XLA would copy the whole buffer every step."""
+        new, row = self.advance(c, dataclasses.replace(carry, buf=None), wins, refs)
+        buf = delay.push_row(carry.buf, new.k, row)
+        return dataclasses.replace(new, buf=buf), self.windows(c, buf, new.k)
 
     def advance(self, c: Constants, carry: Carry, wins, refs: tuple[RefSample, RefSample]):
         """The step without the buffer: (the carry at t + dt with ``buf=None``, the row to

@@ -45,7 +45,7 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 from scipy import special, stats
 
-from fjtune.errors import FjtuneError
+from ..errors import FjtuneError
 
 __all__ = [
     "Decision", "bonferroni", "clopper_pearson", "decide", "decide_quantile",

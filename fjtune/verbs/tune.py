@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -252,6 +253,7 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
     the last design where that meets the next limit (else from the lower-peak of it and the start); the front (held-out RMS error against worst peak torque) with the start's
     gains and the random-search baseline on the same axes."""
     t = cfg.tune
+    started = time.perf_counter()
     step = step_control_from(cfg, verify_default=True)
     start_held, _, _ = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held,
                                     {"initial": gains_of(cfg)}, step=step, memory_budget_mb=cfg.sim.memory_budget_mb)
@@ -263,6 +265,7 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
     # whichever of it and the start has the lower worst peak (a start far over a limit costs
     # the descent its budget in getting back under it).
     start, start_peak = None, p0
+    t0 = time.perf_counter()
     for i, limit in enumerate(limits):
         res, rec, _, _, chosen = tuned_design(cfg, problem, train, held, start=start, step=step,
                                               goals_override={"peak_torque_max": float(limit), "steps": steps})
@@ -277,8 +280,10 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
             if chosen else {"gains": None, "no_design": rec["no_design"]}), "evaluations": len(res.history)})
     out = {"experiment": cfg.name, "start": {"gains": dict(zip(GAIN_NAMES, map(float, gains_of(cfg)))),
                                              **start_held["initial"]},
-           "front": points, "limits": limits.tolist(), "steps_per_point": steps}
+           "front": points, "limits": limits.tolist(), "steps_per_point": steps,
+           "seconds": {"start": t0 - started, "front": time.perf_counter() - t0}}
     if t.random_search:  # the same budget in forward runs: each evaluation costs (1 + m) of them
+        t0 = time.perf_counter()
         res0 = tune(problem.robot, train, settings=training_settings(cfg), controller=problem.controller,
                     config=dataclasses.replace(t, steps=1), step=problem.step, memory_budget_mb=cfg.sim.memory_budget_mb)
         budget = evaluations * (1 + len(res0.space.free))
@@ -293,6 +298,7 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
             {"peak_torque_max": float(L), **({"gains": dict(zip(GAIN_NAMES, map(float, chosen[k]))),
               **{m: held_rs[k][m] for m in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
              if k in chosen else {"gains": None})} for k, L in zip(picks, limits)]}
+        out["seconds"]["random_search"] = time.perf_counter() - t0
     rows = [{"design": "tuned", **{k: v for k, v in p.items() if k != "gains"}} for p in points]
     rows += [{"design": "random", **{k: v for k, v in p.items() if k != "gains"}} for p in out.get("random_search", {}).get("points", [])]
     write_json(outdir / "front.json", out)
