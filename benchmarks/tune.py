@@ -40,7 +40,6 @@ import sys
 import tempfile
 import threading
 import time
-from functools import partial
 from pathlib import Path
 
 from optuna_study import optuna_search
@@ -133,7 +132,7 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
         return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
     # The engine's own compile options: an outer jit's options are the ones XLA sees.
-    jit = partial(jax.jit, compiler_options=compiler.OPTIONS)
+    jit = compiler.top_level
     if kind == "forward":
         run = jit(lambda p: forward.run(stepper, p, rows, idx, shared_delays=True)[0])
         r = _timed(lambda: run.lower(params).compile(), lambda c: c(params))
