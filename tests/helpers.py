@@ -1,6 +1,7 @@
 """Shared test helpers: configs as the CLI composes them, the references, running the CLI."""
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -67,3 +68,49 @@ def assert_refused(argv: list[str], expected: str, tmp_path: Path, capsys) -> No
     assert exit_.value.code == 2
     assert len(err.splitlines()) == 1 and err.startswith("fjtune: error:") and expected in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- compiled programs (XLA's HLO text) ----------------------------------------------------
+
+
+def hlo_computations(hlo: str) -> dict[str, list[str]]:
+    """Computation name -> its instruction lines, from HLO text (before or after optimisation)."""
+    out, name = {}, None
+    for line in hlo.splitlines():
+        if line and not line[0].isspace() and line.rstrip().endswith("{") and not line[0].isdigit():
+            name = line.split()[1 if line.startswith("ENTRY") else 0].lstrip("%")
+            out[name] = []
+        elif name is not None and line.strip() not in ("", "}"):
+            out[name].append(line.strip())
+    return out
+
+
+def loop_copies(hlo: str, shape: str) -> list[str]:
+    """The copies of an array of ``shape`` (a regex) made inside a loop's body: once per step."""
+    bodies = set(re.findall(r"body=%?([\w.\-]+)", hlo))
+    return [f"{name}: {line[:120]}" for name, lines in hlo_computations(hlo).items() if name in bodies
+            for line in lines if re.search(rf"= {shape}\{{[^}}]*\}} copy\(", line)]
+
+
+ARITHMETIC = ("add", "subtract", "multiply", "divide")
+
+
+def step_arithmetic(hlo: str) -> int:
+    """Elements computed by adds, subtracts, multiplies and divides in one pass of the innermost
+    loop body (the step), counting the fusions it calls: what the step's arithmetic costs."""
+    comps = hlo_computations(hlo)
+    callees = lambda line: [c for c in re.findall(r"(?:calls|to_apply)=%?([\w.\-]+)", line) if c in comps]
+    loops = lambda name: any(" while(" in l or any(loops(c) for c in callees(l)) for l in comps[name])
+    bodies = [b for b in set(re.findall(r"body=%?([\w.\-]+)", hlo)) if not loops(b)]
+    assert len(bodies) == 1, f"expected one innermost loop, found {bodies}"
+
+    def count(name):
+        total = 0
+        for line in comps[name]:
+            m = re.search(r"= (\w+)\[([\d,]*)\]\S* (\w+)\(", line)
+            if m and m.group(3) in ARITHMETIC:
+                total += int(np.prod([int(d) for d in m.group(2).split(",") if d]))
+            total += sum(count(c) for c in callees(line))
+        return total
+
+    return count(bodies[0])

@@ -184,3 +184,26 @@ def test_float32_is_safe_for_the_measures():
     np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=5e-6, atol=0)
     np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=2.2e-5, atol=0)
     np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=1.6e-5, atol=0)
+
+
+def test_compiled_step_does_not_repeat_its_arithmetic():
+    """XLA's fusion copies cheap elementwise producers into every kernel that reads them; the
+    perturbed parameters theta(t), read by nearly all of the step's kernels, made the compiled
+    two_link step do 2.13x the adds, subtracts, multiplies and divides of the program it was
+    given (12-17). The step computes them once (fjtune.sim.compiler.computed_once): 1.42x
+    measured with it, 1.8x is the bound."""
+    import jax
+
+    from fjtune.sim import simulate as sim
+    from fjtune.sim.montecarlo import draw
+
+    from helpers import step_arithmetic
+
+    p = load("two_link", "sim.t_end=0.05")
+    params = jax.tree.map(lambda a: np.asarray(a, np.float64), draw(p.params, p.config.montecarlo, p.config.seed,
+                                                                    np.arange(8)))
+    stepper = sim.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)
+    rows, idx = sim._reference_rows(params)
+    lowered = sim._run.lower(stepper, params, rows, idx, shared_delays=True)
+    given, compiled = step_arithmetic(lowered.as_text(dialect="hlo")), step_arithmetic(lowered.compile().as_text())
+    assert given > 0 and compiled / given < 1.8

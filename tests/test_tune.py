@@ -24,6 +24,8 @@ from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
 from fjtune.tune.sensitivity import sensitivity_fn
 
+from helpers import loop_copies
+
 SHORT = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false"]
 TRAIN = 4
 
@@ -92,18 +94,6 @@ def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     assert np.all(np.isfinite(second.d_rms_error)) and not np.array_equal(first.d_rms_error, second.d_rms_error)
 
 
-def _loop_copies(hlo: str, shape: str) -> list[str]:
-    """The copies of an array of ``shape`` (a regex) made inside a loop's body: once per step."""
-    bodies = set(re.findall(r"body=%?([\w.\-]+)", hlo))
-    found, computation = [], None
-    for line in hlo.splitlines():
-        if line and not line[0].isspace() and line.rstrip().endswith("{"):
-            computation = line.split()[1 if line.startswith("ENTRY") else 0].lstrip("%")
-        elif computation in bodies and re.search(rf"= {shape}\{{[^}}]*\}} copy\(", line):
-            found.append(f"{computation}: {line.strip()[:120]}")
-    return found
-
-
 @pytest.mark.parametrize("program", ["forward", "sensitivity", "jacfwd"])
 def test_no_compiled_step_copies_the_delay_buffer(program):
     """The delay buffer (buffer_len x 6n x B, and its tangents) is written in place in every
@@ -131,7 +121,7 @@ def test_no_compiled_step_copies_the_delay_buffer(program):
     hlo = lowered().compile().as_text()
     shape = rf"f64\[(?:\d+,)*{settings.buffer_len}(?:,\d+)+,{TRAIN}\]"  # the buffer or its tangents, any axis order
     assert re.search(shape, hlo) and "body=" in hlo, "no buffer of that shape, or no loop, in the program"
-    assert not _loop_copies(hlo, shape)
+    assert not loop_copies(hlo, shape)
 
 
 # ---- the loop on a toy problem (no simulation) -------------------------------------------

@@ -13,6 +13,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from . import trig
 from .plant import Plant, PlantParams
 
 HALF_PI = math.pi / 2
@@ -51,11 +52,11 @@ class Robot:
 
 
 def _sl_h1(q1, q1d):
-    return q1 * jnp.cos(q1d)
+    return q1 * trig.cos(q1d)
 
 
 def _sl_h2(q1, q1d, q2, q2d):
-    return jnp.sin(q1) * q2d + 1.2 * q1d**2 * q2
+    return trig.sin(q1) * q2d + 1.2 * q1d**2 * q2
 
 
 def _sl_d1(q1d, q2d, s1, s2, sw, c):
@@ -72,7 +73,7 @@ SINGLE_LINK_PLANT = Plant(
     n=1,
     param_names=("M", "mgl", "K", "J", "B"),
     inertia=lambda q, th: th[0] * jnp.ones((1, 1) + jnp.shape(th[0]), q.dtype),
-    gravity=lambda q, th: th[1] * jnp.sin(q),
+    gravity=lambda q, th: th[1] * trig.sin(q),
     stiffness=lambda th: th[2:3],
     actuator_inertia=lambda th: th[3:4],
     damping=lambda th: th[4:5],
@@ -100,7 +101,7 @@ SINGLE_LINK = Robot(
 
 def _tl_inertia(q, th):
     m1, m2, l1, l2 = th[0], th[1], th[2], th[3]
-    m12 = m2 * l1 * l2 * jnp.cos(q[0] - q[1])  # the paper prints m1 here; P1 needs m2
+    m12 = m2 * l1 * l2 * trig.cos(q[0] - q[1])  # the paper prints m1 here; P1 needs m2
     return jnp.stack(
         [jnp.stack([(m1 + m2) * l1**2, m12]), jnp.stack([m12, m2 * l2**2])]
     )
@@ -108,16 +109,16 @@ def _tl_inertia(q, th):
 
 def _tl_gravity(q, th):
     m1, m2, l1, l2, g = th[0], th[1], th[2], th[3], th[4]
-    return jnp.stack([-(m1 + m2) * l1 * g * jnp.sin(q[0]), -m2 * l2 * g * jnp.sin(q[1])])
+    return jnp.stack([-(m1 + m2) * l1 * g * trig.sin(q[0]), -m2 * l2 * g * trig.sin(q[1])])
 
 
 def _tl_h1(q1, q1d):
-    return jnp.stack([q1[0] * jnp.cos(q1d[1]), q1[1] * jnp.sin(q1d[0])])
+    return jnp.stack([q1[0] * trig.cos(q1d[1]), q1[1] * trig.sin(q1d[0])])
 
 
 def _tl_h2(q1, q1d, q2, q2d):
     return jnp.stack(
-        [jnp.sin(q1[0]) * q2d[0] + q1d[1] * q2[1], q1[1] * q2d[1] + q2[0] * jnp.cos(q1d[0])]
+        [trig.sin(q1[0]) * q2d[0] + q1d[1] * q2[1], q1[1] * q2d[1] + q2[0] * trig.cos(q1d[0])]
     )
 
 

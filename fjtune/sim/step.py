@@ -30,7 +30,7 @@ from jaxtyping import Array, Float, Int
 
 from ..control.base import Nominal
 from ..model.reference import RefSample, reference_sample
-from . import delay, metrics
+from . import compiler, delay, metrics
 from .closed_loop import ClosedLoop, State, axpy
 from .problem import SimParams, SimSettings
 from .status import Status
@@ -184,9 +184,10 @@ class Stepper:
         sn, cs = carry.phase[0], carry.phase[1]
         (ch, sh), (c1, s1) = c.rot[0], c.rot[1]
         theta0 = c.p.plant.theta0
-        th_half = theta0 + c.pert * (sn * ch + cs * sh)
+        # Read by nearly every kernel of the step: computed once (XLA would repeat it in each).
         s_end, c_end = sn * c1 + cs * s1, cs * c1 - sn * s1
-        th_end = theta0 + c.pert * s_end
+        th_half, th_end = compiler.computed_once((theta0 + c.pert * (sn * ch + cs * sh), theta0 + c.pert * s_end),
+                                                 compiler.runtime_one(t))
 
         f_half, f_end = self.delayed_forces(c, wins, k)
         modes = carry.modes
