@@ -63,7 +63,7 @@ def convert(obj, package: str):
         return obj
     module = importlib.import_module(type(obj).__module__.replace("fjtune", package, 1))
     if type(obj).__name__ == "Robot":  # the package's own robot: its model functions
-        return next(r for r in importlib.import_module(f"{package}.model").ROBOTS.values() if r.name == obj.name)
+        return importlib.import_module(f"{package}.model").ROBOTS[obj.name]
     fields = {f.name: convert(getattr(obj, f.name), package) for f in dataclasses.fields(obj) if f.init}
     return getattr(module, type(obj).__name__)(**fields)
 

@@ -190,7 +190,7 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
     """XLA's fusion copies cheap elementwise producers into every kernel that reads them; the
     perturbed parameters theta(t), read by nearly all of the step's kernels, made the compiled
     two_link step do 2.13x the adds, subtracts, multiplies and divides of the program it was
-    given (12-17). The step computes them once (fjtune.sim.compiler.computed_once): 1.42x
+    given (12-17). The step computes them once (fjtune.fusion.computed_once): 1.42x
     measured with it, 1.8x is the bound."""
     import jax
 

@@ -1,6 +1,6 @@
 """Imports run one way: no module of fjtune imports a layer above its own.
 
-Layers, lowest first: errors, io (and runtime, provenance) -> model -> control -> sim -> config
+Layers, lowest first: errors, io (and runtime, provenance, fusion) -> model -> control -> sim -> config
 -> (theory, study, tune, worst) -> report -> verbs -> cli. Inside the (theory, study, tune,
 worst) layer study and tune may use theory (a sweep's summary gets Theorem 3.1's columns,
 tune.json the check of each tuned design), theory uses none of them; tune may use worst (its
@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "fjtune"
 
 LAYERS = {
-    "errors": 0, "io": 0, "runtime": 0, "provenance": 0,
+    "errors": 0, "io": 0, "runtime": 0, "provenance": 0, "fusion": 0,
     "model": 1, "control": 2, "sim": 3, "config": 4, "": 4,  # "": the package root
     "theory": 5, "study": 5, "tune": 5, "worst": 5, "report": 6, "verbs": 7, "cli": 8, "__main__": 8,
 }

@@ -6,7 +6,7 @@ cost of the engine's step. These are fdlibm's kernels (``__kernel_sin``/``__kern
 |r| <= pi/4, error below 1 ulp there) after a Cody-Waite reduction by pi/2 in three parts: a
 few multiply-adds and selects per element, vectorised like the rest of the step's arithmetic.
 
-Accuracy: within 1 ulp of libm for |x| up to about 2^20 pi/2 (the first part of pi/2 has 33
+Accuracy: within 2 ulp of libm for |x| up to about 2^20 pi/2 (the first part of pi/2 has 33
 bits, so n * PIO2_1 is exact); beyond that the reduction loses bits gracefully (the result
 stays finite and in [-1, 1] up to rounding). The model's angles are joint positions and
 velocities, far below that; a member whose state grows that large has diverged anyway.
@@ -18,6 +18,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
+
+from .. import fusion
 
 # pi/2 in three parts (fdlibm's pio2_1, pio2_2, pio2_3): 33 + 33 + 53 bits.
 _PIO2 = (1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624871116645580e-21)
@@ -48,15 +50,14 @@ def sincos(x: Float[Array, "..."]) -> tuple[Float[Array, "..."], Float[Array, ".
     n = jnp.round(x * _TWO_OVER_PI)
     r = ((x - n * _PIO2[0]) - n * _PIO2[1]) - n * _PIO2[2]
     z = r * r
-    # The two polynomials divided by 1 (NaN where x is not finite, as sin and cos are there):
-    # XLA's fusion never repeats a division, so each is computed once and stored, not
-    # recomputed inside every kernel that reads it (2.8 times a step in the tuner's step, and
-    # each copy compiled again); the quadrant's selects below are cheap to repeat.
-    one = 1.0 + 0.0 * x
-    s = (r + r * z * _horner(z, _S)) / one
     hz = 0.5 * z
     w = 1.0 - hz
-    c = (w + (((1.0 - w) - hz) + z * z * _horner(z, _C))) / one  # fdlibm's compensated 1 - z/2
+    # The two polynomials computed once (fusion: they ran 2.8 times a step in the tuner's step,
+    # each copy compiled again); the quadrant's selects below are cheap to repeat. The pinning
+    # 1 is NaN where x is not finite, as sin and cos are there.
+    s, c = fusion.computed_once((r + r * z * _horner(z, _S),
+                                 w + (((1.0 - w) - hz) + z * z * _horner(z, _C))),  # fdlibm's compensated 1 - z/2
+                                fusion.runtime_one(x))
     q = n.astype(jnp.int32)  # the quadrant is q mod 4 (two's complement: q & 3, also below 0)
     swap, flip_s, flip_c = (q & 1) == 1, (q & 2) == 2, ((q + 1) & 2) == 2
     sin = jnp.where(flip_s, -1.0, 1.0) * jnp.where(swap, c, s)

@@ -1,7 +1,6 @@
 """How the engine's programs are compiled: :data:`OPTIONS`, given by :func:`top_level` to the
 jits that launch the engine's programs (per program, so nothing global changes for anyone
-else's JAX code), and :func:`computed_once` for values XLA's fusion would otherwise repeat in
-every kernel that reads them. The building blocks (:func:`fjtune.sim.forward.run`,
+else's JAX code). The building blocks (:func:`fjtune.sim.forward.run`,
 :func:`fjtune.sim.tangent.run`) stay plain jits: JAX takes compile options only from the
 outermost jit and refuses them on a nested one, and a user may jit around them.
 
@@ -31,19 +30,3 @@ def top_level(fn: Callable, *, options: dict | None = OPTIONS, **jit_kwargs) -> 
     None: XLA's defaults); call it only outside other jits."""
     return jax.jit(fn, compiler_options=options, **jit_kwargs)
 
-
-def runtime_one(x: jax.Array) -> jax.Array:
-    """1.0 that XLA cannot fold into a constant (``x``: a finite traced scalar, e.g. the time):
-    the divisor of :func:`computed_once`."""
-    return 1.0 + 0.0 * x  # x * 0 is not folded: it is NaN for x = inf or NaN
-
-
-def computed_once(tree, one: jax.Array):
-    """``tree``, computed once per evaluation and kept, not recomputed in each kernel that reads it.
-
-    XLA's fusion copies a cheap elementwise producer (multiplies, adds) into every fusion that
-    consumes it. The perturbed parameters theta(t) (P, B), read by nearly every kernel of the
-    step, were recomputed about 20 times a step: the compiled step did 2.5x the arithmetic of
-    its jaxpr (two_link, 128 members; a division, which XLA's fusion never duplicates, pins the
-    value, and dividing by an exact 1 changes no bit of it). ``one``: :func:`runtime_one`."""
-    return jax.tree.map(lambda a: a / one, tree)

@@ -28,9 +28,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from .. import fusion
 from ..control.base import Nominal
 from ..model.reference import RefSample, reference_sample
-from . import compiler, delay, metrics
+from . import delay, metrics
 from .closed_loop import ClosedLoop, State, axpy
 from .problem import SimParams, SimSettings
 from .status import Status
@@ -184,10 +185,10 @@ class Stepper:
         sn, cs = carry.phase[0], carry.phase[1]
         (ch, sh), (c1, s1) = c.rot[0], c.rot[1]
         theta0 = c.p.plant.theta0
-        # Read by nearly every kernel of the step: computed once (XLA would repeat it in each).
         s_end, c_end = sn * c1 + cs * s1, cs * c1 - sn * s1
-        th_half, th_end = compiler.computed_once((theta0 + c.pert * (sn * ch + cs * sh), theta0 + c.pert * s_end),
-                                                 compiler.runtime_one(t))
+        # Read by nearly every kernel of the step: computed once (XLA would repeat it in each).
+        th_half, th_end = fusion.computed_once((theta0 + c.pert * (sn * ch + cs * sh), theta0 + c.pert * s_end),
+                                               fusion.runtime_one(t))
 
         f_half, f_end = self.delayed_forces(c, wins, k)
         modes = carry.modes
