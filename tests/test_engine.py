@@ -5,6 +5,7 @@ the measures of its full 1 ms grid; see tests/data/README.md). Every tolerance i
 figure measured with the engine of commit 481016f (float64 unless said), written beside it.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -207,3 +208,34 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
     lowered = sim._run.lower(stepper, params, rows, idx, shared_delays=True)
     given, compiled = step_arithmetic(lowered.as_text(dialect="hlo")), step_arithmetic(lowered.compile().as_text())
     assert given > 0 and compiled / given < 1.8
+
+
+def test_reference_table_is_each_rows_sample_at_each_time():
+    """The step's reference table (every (time, row) pair as one flat batch of the model's
+    elementwise functions) against reference_sample called on one row at one time, for rows
+    with different references and nominal parameters: a function that mixed batch entries
+    would show here."""
+    from fjtune.control import CONTROLLERS
+    from fjtune.model import Reference, reference_sample
+    from fjtune.sim.closed_loop import ClosedLoop
+    from fjtune.sim.step import reference_at_zero, reference_table
+
+    p = load("two_link")
+    rows = stack([p.params,
+                  p.params.replace(ref=Reference(omega=jnp.asarray(2.3), amplitude=jnp.asarray([0.7, -0.4]),
+                                                 phase=jnp.asarray([0.3, 1.1]), offset=jnp.asarray([0.1, -0.2]))),
+                  p.params.replace(plant=p.params.plant.replace(theta0=1.3 * p.params.plant.theta0))])
+    loop = ClosedLoop(p.robot.plant, CONTROLLERS[p.controller])
+    k0, length, dt = 37, 5, 1e-3
+    table = jax.jit(lambda r: reference_table(loop, r, jnp.asarray(k0), length, dt))(rows)  # (length, 2, n, R)
+    zero = jax.jit(lambda r: reference_at_zero(loop, r))(rows)  # (n, R)
+    one = jax.jit(lambda ref, theta0, t: reference_sample(loop.plant, ref, theta0, t))  # a single row and time
+    for r in range(3):
+        ref, theta0 = jax.tree.map(lambda a: a[r], rows.ref), rows.plant.theta0[r]
+        cases = [(0.0, jax.tree.map(lambda a: a[:, r], zero))] + [
+            ((k0 + i + half) * dt, jax.tree.map(lambda a: a[i, j, :, r], table))
+            for i in (0, length - 1) for j, half in enumerate((0.5, 1.0))]
+        for t, got in cases:
+            want = one(ref, theta0, jnp.asarray(t, jnp.float64))
+            for name in ("qr", "qr_d", "F0", "F0_d", "F0_dd"):
+                np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-13, atol=1e-12)

@@ -8,11 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import fjtune
-from fjtune import Status
-from fjtune.sim import forward, tangent
-from fjtune.sim.problem import broadcast, stack
-from fjtune.sim.simulate import Engine, _reference_rows, simulate
-from fjtune.tune.sensitivity import log_gains_setter
+
+from fjtune.sim import tangent
+from fjtune.sim.montecarlo import draw
+from fjtune.sim.problem import StepControl, broadcast, with_gains
+from fjtune.sim.simulate import simulate
+from fjtune.tune.sensitivity import sensitivity_fn
 
 
 # Example 4.1 with every perturbation, delayed term and disturbance off: J q2'' + B q2' +
@@ -65,29 +66,28 @@ def test_per_joint_limits_and_a_sweep_axis_set_the_member_like_the_config_key():
 
 
 def test_sensitivities_through_active_saturation_match_central_differences():
-    """d(rms error, rms torque, smooth peak)/d(log gains) with the limit active: the forward
-    sensitivities (the saturation's derivative 0 where it is active) against central differences."""
+    """d(rms error, rms torque, smooth peak)/d(log gains) with the limit active: the tuner's forward
+    sensitivities (the saturation's derivative 0 where it is active) against central differences
+    of fjtune.simulate at the same fixed step. The batch is the tuning tests' (two_link, 1 s, four
+    training draws; the limit is a number of the batch), so both share their compiled programs."""
     p = fjtune.load("two_link", "sim.t_end=1", "plant.torque_limit=25")
-    eng = Engine(p.robot, p.controller, p.settings)
-    st = eng.stepper(p.settings.dt)
-    train = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), stack([p.params, p.params]))
-    rows, idx = _reference_rows(train)
-    free = (0, 1, 2, 3, 4, 5)
-    theta = jnp.log(jnp.asarray(p.params.gains))
-    out = tangent.run(st, train, rows, idx, theta, shared_delays=True, param_fn=log_gains_setter(free))
-    assert np.all(Status.is_ok(np.asarray(out["status"])))
+    train = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(4))
+    train = train.replace(gains=jnp.broadcast_to(p.params.gains, train.gains.shape))
+    theta = np.log(np.asarray(p.params.gains))
+    out = sensitivity_fn(p.robot, p.controller, p.settings, train, tuple(range(6)), 4)(theta)
+    assert np.all(np.asarray(out.ok))
 
     def measures(th):
-        m = forward.run(st, train.replace(gains=jnp.broadcast_to(jnp.exp(th), train.gains.shape)), rows, idx,
-                        shared_delays=True)[0]
-        return np.array([m[k][0] for k in tangent.MEASURES]), float(m["saturated_fraction"][0])
+        m = simulate(p.robot, with_gains(train, np.exp(th)), controller=p.controller, settings=p.settings,
+                     step=StepControl(auto=False, verify=False)).metrics
+        return np.stack([m[k] for k in tangent.MEASURES], axis=1), m["saturated_fraction"]  # (4, 3), (4,)
 
     _, frac = measures(theta)
-    assert 0.01 < frac < 0.9  # the limit is active for part of the run
+    assert np.all((0.01 < frac) & (frac < 0.9)), frac  # the limit is active for part of every run
     h = 1e-6
     for j in range(6):
         e = np.zeros(6)
         e[j] = h
-        fd = (measures(theta + e)[0] - measures(theta - e)[0]) / (2 * h)
-        ad = np.array([out[f"d_{k}"][0, j] for k in tangent.MEASURES])
+        fd = (measures(theta + e)[0] - measures(theta - e)[0]) / (2 * h)  # (4, 3)
+        ad = np.stack([np.asarray(getattr(out, f"d_{k}"))[:, j] for k in tangent.MEASURES], axis=1)
         np.testing.assert_allclose(ad, fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())

@@ -103,23 +103,29 @@ def test_no_compiled_step_copies_the_delay_buffer(program):
     carries its windows from the step before."""
     import jax
 
-    from fjtune.sim import simulate
+    from fjtune.sim import shard, simulate
     from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune import sensitivity
 
-    c, robot, kind, base, settings, train = setup(["sim.t_end=0.05"])
-    params = jax.tree.map(lambda a: np.asarray(a, np.float64), with_gains(train, base.gains))
+    # The gradient tests' batch, placed as fjtune.simulate and sensitivity_fn place it: the same
+    # programs, so their compilations come from the cache (the step, not the run's length, is
+    # what takes the time).
+    c, robot, kind, base, settings, train = setup()
+    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), with_gains(train, base.gains))
     stepper = Engine(robot, kind, settings).stepper(settings.dt)
     rows, idx = _reference_rows(params)
+    params, rows = shard.place(params, rows)
     theta, free = jnp.log(jnp.asarray(base.gains)), tuple(range(6))
     lowered = {
-        "forward": lambda: simulate._run.lower(stepper, params, rows, idx, shared_delays=True),
+        "forward": lambda: simulate._run.lower(stepper, params, rows, idx, shared_delays=True, save_stride=0,
+                                               jac_points=StepControl().jac_points),
         "sensitivity": lambda: sensitivity._tangent_run.lower(stepper, params, rows, idx, theta, shared_delays=True,
                                                               param_fn=sensitivity.log_gains_setter(free)),
         "jacfwd": lambda: sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free),
     }[program]
     hlo = lowered().compile().as_text()
-    shape = rf"f64\[(?:\d+,)*{settings.buffer_len}(?:,\d+)+,{TRAIN}\]"  # the buffer or its tangents, any axis order
+    local = TRAIN // jax.device_count()  # the compiled program is one device's share of the batch
+    shape = rf"f64\[(?:\d+,)*{settings.buffer_len}(?:,\d+)+,{local}\]"  # the buffer or its tangents, any axis order
     assert re.search(shape, hlo) and "body=" in hlo, "no buffer of that shape, or no loop, in the program"
     assert not loop_copies(hlo, shape)
 

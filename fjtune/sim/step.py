@@ -235,20 +235,29 @@ def status_of(flags: Int[Array, " B"]) -> Int[Array, " B"]:
     return jnp.where(grew, Status.DIVERGED, jnp.where(nonfinite, Status.NONFINITE, Status.OK)).astype(jnp.int32)
 
 
+def _reference_on(loop: ClosedLoop, rows: SimParams, t) -> RefSample:
+    """The reference sample of every row at the times ``t`` (T,): fields (n, T, R). The model's
+    functions act elementwise on a trailing batch axis, so the (time, row) pairs are one flat
+    batch, and a jvp along t with unit tangents gives every pair's own derivatives. (A vmap
+    over times and rows computes the same numbers, but re-traces the nested derivatives' large
+    program to batch it: most of a program's tracing time.)"""
+    T, R = t.shape[0], rows.x0.shape[0]
+    flat = lambda a: jnp.broadcast_to(jnp.moveaxis(a, 0, -1)[..., None, :], a.shape[1:] + (T, R)).reshape(a.shape[1:] + (T * R,))
+    ref, theta0 = jax.tree.map(flat, rows.ref), flat(rows.plant.theta0)
+    out = reference_sample(loop.plant, ref, theta0, jnp.broadcast_to(t[:, None], (T, R)).reshape(T * R))
+    return jax.tree.map(lambda a: a.reshape(a.shape[:-1] + (T, R)), out)
+
+
 def reference_table(loop: ClosedLoop, rows: SimParams, k0, length: int, dt: float) -> RefSample:
     """The reference sample at t_k + dt/2 and t_k + dt for steps k0 .. k0 + length - 1 and every
     row of ``rows`` (leading axis R): fields (length, 2, n, R). Whole-chunk vectorised kernels
     instead of nested derivatives inside every step."""
     ks = (k0 + jnp.arange(length)).astype(rows.x0.dtype)
     times = jnp.stack([(ks + 0.5) * dt, (ks + 1.0) * dt], axis=1)  # (length, 2)
-    one = lambda q, t: reference_sample(loop.plant, q.ref, q.plant.theta0, t)
-    table = jax.vmap(lambda t: jax.vmap(lambda q: one(q, t))(rows))  # over times, then rows
-    out = jax.vmap(table)(times)  # (length, 2, R, n)
-    return jax.tree.map(lambda a: jnp.moveaxis(a, 2, -1), out)
+    out = _reference_on(loop, rows, times.reshape(2 * length))  # (n, 2 length, R)
+    return jax.tree.map(lambda a: jnp.moveaxis(a.reshape((a.shape[0], length, 2, a.shape[-1])), 0, 2), out)
 
 
 def reference_at_zero(loop: ClosedLoop, rows: SimParams) -> RefSample:
     """The reference sample at t = 0 for every row: fields (n, R)."""
-    t0 = jnp.zeros((), rows.x0.dtype)
-    out = jax.vmap(lambda q: reference_sample(loop.plant, q.ref, q.plant.theta0, t0))(rows)
-    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), out)
+    return jax.tree.map(lambda a: a[:, 0], _reference_on(loop, rows, jnp.zeros((1,), rows.x0.dtype)))
