@@ -12,7 +12,7 @@ import pytest
 
 from fjtune import Status, load
 from fjtune.sim.metrics import summarize
-from fjtune.sim.problem import broadcast, stack
+from fjtune.sim.problem import StepControl, broadcast, stack
 from fjtune.sim.simulate import simulate
 
 from helpers import CASES, reference
@@ -128,9 +128,11 @@ def _members(variations):
 
 
 def _batch_and_singles(variations):
-    """The batch run whole, and the same members one at a time (chunk_size=1: a loop of single runs)."""
+    """The batch run whole, and the same members one at a time (chunk_size=1: a loop of single runs),
+    at the fixed step without verification: batch semantics only (the chunk-invariance of
+    verification and of the groups by step are test_sweep_edges' and test_stability's)."""
     robot, controller, members, settings = _members(variations)
-    kw = dict(controller=controller, settings=settings)
+    kw = dict(controller=controller, settings=settings, step=StepControl(auto=False, verify=False))
     return simulate(robot, stack(members), **kw).metrics, simulate(robot, stack(members), chunk_size=1, **kw).metrics
 
 

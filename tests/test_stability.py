@@ -228,7 +228,8 @@ def test_a_transient_past_the_threshold_that_comes_back_is_ok():
     """two_link over 2 s: take the state norm of a run, put the threshold between the settle
     window's largest norm and the run's peak; the member passes the threshold early and comes back."""
     p = fjtune.load("two_link", "sim.t_end=2", "init.q1=[1.5,-1.5]", "init.q1d=[3.0,3.0]")
-    res = simulate(p, trajectories=True, step=StepControl(auto=False))
+    fixed = StepControl(auto=False, verify=False)  # the flags of one run, not a verified verdict
+    res = simulate(p, trajectories=True, step=fixed)
     tr = res.trajectories
     x = np.concatenate([tr[k][0] for k in ("q1", "q1d", "q2", "q2d")], axis=1)
     norm = np.linalg.norm(x, axis=1)
@@ -238,8 +239,8 @@ def test_a_transient_past_the_threshold_that_comes_back_is_ok():
     np.testing.assert_allclose(res.metrics["peak_state"][0], peak, rtol=1e-12)
     between = dataclasses.replace(p.settings, divergence_threshold=float((peak + late) / 2))
     below = dataclasses.replace(p.settings, divergence_threshold=float(late * 0.9))
-    m_between = simulate(p, settings=between, step=StepControl(auto=False)).metrics
-    m_below = simulate(p, settings=below, step=StepControl(auto=False)).metrics
+    m_between = simulate(p, settings=between, step=fixed).metrics
+    m_below = simulate(p, settings=below, step=fixed).metrics
     assert m_between["status"][0] == Status.OK
     np.testing.assert_allclose(m_between["ultimate_bound"][0], res.metrics["ultimate_bound"][0], rtol=1e-12)
     assert m_below["status"][0] == Status.DIVERGED  # above the threshold inside the settle window

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -66,6 +67,10 @@ def feedforward(plant: Plant, ref: Reference, theta0) -> Callable:
     return F0
 
 
+# A nested jit (XLA inlines it): traced once per plant and shape, and reused by every program of
+# the process that asks for the same shape (the nested derivatives are the largest part of a
+# program's tracing time).
+@partial(jax.jit, static_argnums=0)
 def reference_sample(plant: Plant, ref: Reference, theta0, t) -> RefSample:
     """qr, qr', F0, F0', F0'' at t (F0'' uses qr'''' through the nested derivatives)."""
     qr, qr_d = time_derivatives(ref, t, 1)
