@@ -3,12 +3,10 @@ run and in the sensitivities; the measures stay the commanded torque's."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import fjtune
-
 from fjtune.sim import tangent
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.problem import StepControl, broadcast, with_gains
