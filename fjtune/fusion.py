@@ -6,7 +6,7 @@ compiles it again in each. A division is "expensive" to XLA's fusion and is neve
 so dividing by a 1 that XLA cannot fold pins the value; dividing by an exact 1 changes no bit.
 
 Used by the engine's step for theta(t) (read by nearly every kernel of the step: the compiled
-two_link step did 2.5x the arithmetic of its program, 1.42x with it, checked by
+two_link step did 2.1x the arithmetic of its program, 1.42x with it, checked by
 tests/test_engine.py) and by :mod:`fjtune.model.trig` for its polynomials.
 """
 

@@ -195,8 +195,6 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
     two_link step do 2.13x the adds, subtracts, multiplies and divides of the program it was
     given (12-17). The step computes them once (fjtune.fusion.computed_once): 1.42x
     measured with it, 1.8x is the bound."""
-    import jax
-
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 from typing import Any
 
 import jax
@@ -85,6 +86,9 @@ class ClosedLoop:
         th0, pl = p.plant.theta0, self.plant
         return Nominal(K0=pl.stiffness(th0), J0=pl.actuator_inertia(th0), B0=pl.damping(th0))
 
+    # A nested jit (XLA inlines it): traced once per shape, not once for each RK4 stage, the
+    # Jacobians and the start.
+    @partial(jax.jit, static_argnums=0)
     def derivative(self, y: State, theta, ref: RefSample, h1, h2, modes, z, nom: Nominal, p: SimParams):
         """(dy/dt, u) of the closed loop at one time: the controller's u and dc/dt (12)-(27),
         then the plant's (1)-(2) under u. ``h1``, ``h2``: the delayed forces at this time."""

@@ -29,4 +29,3 @@ def top_level(fn: Callable, *, options: dict | None = OPTIONS, **jit_kwargs) -> 
     """``fn`` (jitted or not) as a top-level jit with ``options`` (default :data:`OPTIONS`;
     None: XLA's defaults); call it only outside other jits."""
     return jax.jit(fn, compiler_options=options, **jit_kwargs)
-

@@ -24,7 +24,6 @@ past it and comes back is told from growth without bound (:func:`status_of`).
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -71,11 +70,6 @@ class Carry:
     k_stop: Int[Array, " B"]  # first grid index with a non-finite number (huge if none)
 
 
-# A nested jit (XLA inlines it): the closed loop's right-hand side is traced once per shape, not
-# once for each of a step's RK4 stages, the Jacobians and the start.
-_loop_derivative = partial(jax.jit, static_argnums=0)(ClosedLoop.derivative)
-
-
 def batch_last(tree):
     """(B, ...) leaves to (..., B)."""
     return jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), tree)
@@ -117,7 +111,7 @@ class Stepper:
 
     def derivative(self, c: Constants, y: State, theta, ref: RefSample, forces, modes, z):
         """(dy/dt, u) of every member (``ref`` fields (n, B) or (n, 1): shared)."""
-        return _loop_derivative(self.loop, y, theta, ref, forces[0], forces[1], modes, z, c.nom, c.p)
+        return self.loop.derivative(y, theta, ref, forces[0], forces[1], modes, z, c.nom, c.p)
 
     def windows(self, c: Constants, buf: delay.DelayBuffer, k):
         """The stored rows the step at t = k dt reads, for both delays (slices or gathers:
