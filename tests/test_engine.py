@@ -137,9 +137,10 @@ def _batch_and_singles(variations):
 
 
 def _assert_same(a, b):
-    # measured: 0 (per-member delays), at most 4.4e-15 (with a diverging member): rounding
+    # Bit for bit: a member's numbers may not depend on its neighbours. (With one member per
+    # device the compiled arithmetic used to differ: up to 1.7e-14 relative, see shard.MIN_PER_DEVICE.)
     for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "status"):
-        np.testing.assert_allclose(a[k], b[k], rtol=2e-14, atol=0)
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 def test_batch_equals_loop_of_single_runs_with_per_member_delays():

@@ -24,10 +24,17 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "batch"
 
 
+# Members per device at least: with one, XLA drops the batch axis as degenerate, and the code it
+# emits contracts multiply-adds into FMAs elsewhere, so a member alone came out 1 ulp away from
+# the same member beside others (measured: two_link's rms_error; bit for bit without FMA).
+MIN_PER_DEVICE = 2
+
+
 def round_to_devices(size: int) -> int:
-    """The chunk size rounded up to a multiple of the device count (an even split)."""
+    """The chunk size rounded up to a multiple of the device count (an even split), with at
+    least :data:`MIN_PER_DEVICE` members on each device."""
     n = jax.device_count()
-    return -(-size // n) * n
+    return max(-(-size // n), MIN_PER_DEVICE) * n
 
 
 @functools.cache
