@@ -25,8 +25,8 @@ AXIS = "batch"
 
 
 # Members per device at least: with one, XLA drops the batch axis as degenerate, and the code it
-# emits contracts multiply-adds into FMAs elsewhere, so a member alone came out 1 ulp away from
-# the same member beside others (measured: two_link's rms_error; bit for bit without FMA).
+# emits contracts multiply-adds into FMAs elsewhere, so a member alone came out up to 1.7e-14
+# (relative) away from the same member beside others (two_link; bit for bit without FMA).
 MIN_PER_DEVICE = 2
 
 
