@@ -90,6 +90,28 @@ def test_step_for_picks_the_largest_step_on_the_ladder_of_halvings():
 # ---- the closed loop's stiffness --------------------------------------------------------------
 
 
+def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_threshold():
+    """Runs that differ only in t_end, the measuring window, the recording stride and the
+    threshold share one compiled start program (the times along the run are data), and its
+    stable steps equal those of the start Jacobians computed under each run's own settings."""
+    from fjtune.sim.simulate import _reference_rows, _start_jacobians
+
+    base = fjtune.load("two_link", "sim.t_end=0.2")
+    params = stack([base.params, base.params.replace(gains=base.params.gains * 3)])
+    rows, idx = _reference_rows(params)
+    sizes = []
+    for extra in ((), ("sim.t_end=0.5", "sim.settle=0.1", "sim.save_every=0.002", "sim.divergence_threshold=1e4")):
+        q = fjtune.load("two_link", "sim.t_end=0.2", *extra)
+        eng = Engine(q.robot, q.controller, q.settings)
+        got = eng.start_stiffness(params, 3)
+        sizes.append(_start_jacobians._cache_size())
+        st = eng.stepper(q.settings.dt)  # the run's own settings, not the start's shared ones
+        times = np.linspace(0.0, q.settings.t_end, 4)[1:]
+        jac = np.asarray(forward.start_jacobians(st, params, rows, idx, times))
+        np.testing.assert_array_equal(got, np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
+    assert sizes[1] == sizes[0]  # the second run compiled nothing new
+
+
 def test_jacobian_is_the_derivative_of_the_right_hand_side():
     """forward.jacobian (jvp columns over the batch) against central differences of the same
     derivative, member by member."""
@@ -101,7 +123,7 @@ def test_jacobian_is_the_derivative_of_the_right_hand_side():
     from fjtune.sim.step import batch_last
 
     rows, idx = _reference_rows(params)
-    J = np.asarray(forward.start_jacobians(st, params, rows, idx, points=0))[0]
+    J = np.asarray(forward.start_jacobians(st, params, rows, idx, np.zeros(0)))[0]
     c = st.constants(batch_last(params), True)
     ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
     carry = st.init(c, ref0)

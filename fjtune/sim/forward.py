@@ -17,7 +17,7 @@ import numpy as np
 from jax import lax
 
 from . import metrics, scan
-from .problem import SimParams
+from .problem import SimParams, SimSettings
 from .step import (NONFINITE_BIT, Carry, Constants, Stepper, batch_last, phases, reference_at_zero, reference_table,
                    status_of)
 
@@ -64,7 +64,7 @@ def _record(stepper: Stepper, carry: Carry, qr) -> dict:
 
 # The static arguments of run and start_jacobians (also for the launches that jit around them).
 RUN_STATIC = ("stepper", "shared_delays", "save_stride", "jac_points")
-START_STATIC = ("stepper", "points")
+START_STATIC = ("stepper",)
 
 
 @partial(jax.jit, static_argnames=RUN_STATIC)
@@ -143,18 +143,27 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     return out, traj, jacs
 
 
-@partial(jax.jit, static_argnames=START_STATIC)
-def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, points: int = 3):
-    """The Jacobians that choose the step before a run: at t = 0, and with the initial state
-    held at ``points`` times along the run (theta(t) moves the spectrum; the state's share is
-    checked by the Jacobians :func:`run` takes along the actual run). (points + 1, B, S, S)."""
+def start_stepper(stepper: Stepper) -> Stepper:
+    """``stepper`` as :func:`start_jacobians` needs it: the run's length, measuring window,
+    recording stride and threshold do not enter the Jacobians at the start, so they are set to
+    one value, and runs that differ only in them share one compiled program."""
     s = stepper.settings
+    return dataclasses.replace(stepper, settings=dataclasses.replace(
+        s, t_end=s.dt, settle=None, save_every=s.dt, divergence_threshold=SimSettings.divergence_threshold))
+
+
+@partial(jax.jit, static_argnames=START_STATIC)
+def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, times):
+    """The Jacobians that choose the step before a run: at t = 0, and with the initial state
+    held at the ``times`` (points,) along the run (theta(t) moves the spectrum; the state's
+    share is checked by the Jacobians :func:`run` takes along the actual run). (points + 1, B,
+    S, S). The times are data, so a run's length never recompiles this (see :func:`start_stepper`)."""
     p = batch_last(params)
     c = stepper.constants(p, True)
     shared = ref_idx is None
     ref0 = _select_rows(reference_at_zero(stepper.loop, ref_rows), shared, ref_idx)
     carry = stepper.init(c, ref0)
-    times = jnp.asarray(np.linspace(0.0, s.t_end, points + 1)[1:], p.x0.dtype)
+    times = jnp.asarray(times, p.x0.dtype)
     thetas = jnp.concatenate([carry.phase[0][None], jax.vmap(lambda t: phases(p, t)[0])(times)])
     thetas = p.plant.theta0 + c.pert * thetas  # (points + 1, P, B): at t = 0 and along the run
     out = jax.lax.map(lambda th: jacobian(stepper, c, carry, ref0, th), thetas)

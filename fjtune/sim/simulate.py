@@ -167,7 +167,8 @@ class Engine:
 
     def start_stiffness(self, params: SimParams, points: int) -> np.ndarray:
         """Each member's stable step from the Jacobians at the start (:func:`forward.start_jacobians`)."""
-        st = self.stepper(self.settings.dt)
+        st = forward.start_stepper(self.stepper(self.settings.dt))
+        times = np.linspace(0.0, self.settings.t_end, points + 1)[1:]
         B = batch_size(params)
         size = shard.round_to_devices(min(self.chunk_size or 4096, 1 << (B - 1).bit_length()))
         out = []
@@ -176,7 +177,7 @@ class Engine:
             placed, rows = shard.place(chunk, rows)
             if idx is not None:
                 idx = shard.place(idx)[0]
-            jac = np.asarray(shard.fetch(_start_jacobians(st, placed, rows, idx, points=points)))[:, :m]
+            jac = np.asarray(shard.fetch(_start_jacobians(st, placed, rows, idx, times)))[:, :m]
             out.append(np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
         return np.concatenate(out)
 
