@@ -86,17 +86,20 @@ def program(package: str, kind: str, members: int, seconds: float):
     stepper = sim.Engine(robot, p.controller, settings).stepper(settings.dt)
     rows, idx = sim._reference_rows(params)
     theta, free = jnp.log(jnp.asarray(p.params.gains)), tuple(range(6))
+    # A compiled program is called with its dynamic arguments: the stepper is one where it is a
+    # pytree (its span as data), not where it is static (revisions before that change).
+    st = () if "stepper" in importlib.import_module(f"{package}.sim.forward").RUN_STATIC else (stepper,)
     t0 = time.perf_counter()
     if kind == "forward":
         c = sim._run.lower(stepper, params, rows, idx, shared_delays=True).compile()
-        run = lambda: c(params, rows, idx)[0]["rms_error"]
+        run = lambda: c(*st, params, rows, idx)[0]["rms_error"]
     elif kind == "sensitivity":
         c = sens._tangent_run.lower(stepper, params, rows, idx, theta, shared_delays=True,
                                     param_fn=sens.log_gains_setter(free)).compile()
-        run = lambda: c(params, rows, idx, theta)["d_rms_error"]
+        run = lambda: c(*st, params, rows, idx, theta)["d_rms_error"]
     elif kind == "jacfwd":
         c = sens._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free).compile()
-        run = lambda: c(params, rows, idx, theta).d_rms_error
+        run = lambda: c(*st, params, rows, idx, theta).d_rms_error
     else:
         raise SystemExit(f"unknown kind {kind!r}: forward, sensitivity or jacfwd")
     return run, time.perf_counter() - t0

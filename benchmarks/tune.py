@@ -11,9 +11,10 @@ and peak memory are its own:
             hand-written forward sensitivities, jax.jacfwd of the forward scan), for --batch
             Monte-Carlo members over --t-end s: run time and peak RSS during the run
             (targets: gradient <= 3x the time and <= 2x the memory of the forward run)
-  naive     the same three beside jax.grad (reverse mode) through the forward scan
-            (``fjtune.sim.forward.run``), at --naive-batch members over --naive-t-end s (reverse mode keeps
-            every step's residuals, so it does not fit the full size)
+  naive     the same three at --naive-batch members over --naive-t-end s. jax.grad (reverse
+            mode) of the forward run is no longer measured: the run's length is data and its
+            loops are while loops, which reverse mode does not differentiate (on 12-16 it was
+            28.9x the forward run; README)
   tune      --steps tuning steps (no early stop) on --train members over --t-end s (target:
             100 steps in <= 5 min), then random search and Optuna's TPE (the command line's
             hydra/sweeper=fjtune_optuna multirun of tune.mode=evaluate) over the same log-gain
@@ -105,7 +106,7 @@ def _timed(compile_fn, run_fn) -> dict:
 
 
 def measure(kind: str, batch: int, t_end: float) -> dict:
-    """One of forward / sensitivity / jacfwd / grad on the same batch, the engine's own
+    """One of forward / sensitivity / jacfwd on the same batch, the engine's own
     programs (one chunk, the members sharing their delays: the tuner's layout)."""
     import jax
     import jax.numpy as jnp
@@ -114,7 +115,6 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     from fjtune.sim import compiler, forward, tangent
     from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import Engine, _reference_rows
-    from fjtune.tune import objective
     from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
 
     _, robot, kind_, base, settings, params = _problem(batch, t_end)
@@ -124,12 +124,6 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     theta = jnp.log(jnp.asarray(base.gains))
     free = tuple(range(6))
     set_gains = log_gains_setter(free)
-
-    def cost(th):
-        g = jnp.broadcast_to(jnp.exp(th), params.gains.shape)
-        m = forward.run(stepper, params.replace(gains=g), rows, idx, shared_delays=True)[0]
-        e, u = m["rms_error"], m["rms_torque"]
-        return objective.cost(objective.Objective(torque_weight=0.5), e, u, jnp.isfinite(e))
 
     # The engine's own compile options: an outer jit's options are the ones XLA sees.
     jit = compiler.top_level
@@ -143,9 +137,6 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
         jacfwd = GRADIENTS["jacfwd"].__wrapped__  # the function under the engine's own top-level jit
         run = jit(lambda th: jacfwd(stepper, params, rows, idx, th, True, free))
         r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
-    elif kind == "grad":
-        f = jit(jax.grad(cost))
-        r = _timed(lambda: f.lower(theta).compile(), lambda c: c(theta))
     else:
         raise ValueError(kind)
     return {"kind": kind, "batch": batch, "t_end": t_end, **r}
@@ -317,7 +308,7 @@ def main() -> None:
         print(f"\nnaive autodiff through the forward scan, {nb} members, {nt} s\n{HEADER}", flush=True)
         rows = {}
         for k, label in (("forward", "forward run"), ("sensitivity", "forward sensitivities"),
-                         ("jacfwd", "jax.jacfwd of the scan"), ("grad", "jax.grad of the forward run, reverse")):
+                         ("jacfwd", "jax.jacfwd of the scan")):
             rows[k] = _child(["--one", k, nb, nt])
             print(_row(label, rows[k], None if k == "forward" else rows["forward"]), flush=True)
         results["naive"] = rows

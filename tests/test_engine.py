@@ -240,3 +240,38 @@ def test_reference_table_is_each_rows_sample_at_each_time():
             want = one(ref, theta0, jnp.asarray(t, jnp.float64))
             for name in ("qr", "qr_d", "F0", "F0_d", "F0_dd"):
                 np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-13, atol=1e-12)
+
+
+def test_runs_of_other_lengths_windows_and_thresholds_share_one_program_and_measure_their_own_window():
+    """The run's length, measuring window and threshold are data: runs that differ only in them
+    share one compiled forward program (the jit's cache does not grow), and each run's measures
+    and verdict equal those computed in numpy from one longer run's saved trajectory over that
+    run's own grid and window (a prefix of a longer run is the shorter run: chunks start at the
+    same steps). Lengths of 300 and 450 steps end in a short chunk."""
+    from fjtune.sim import simulate as sim
+
+    long, s = _run("two_link", "sim.t_end=0.5")
+    traj = {k: np.asarray(v[0]) for k, v in long.trajectories.items()}  # (T, n) each
+    x = np.sqrt(sum(np.sum(traj[k] ** 2, axis=1) for k in ("q1", "q1d", "q2", "q2d")))
+    e = np.linalg.norm(traj["q1"] - traj["qr"], axis=1)
+    peak_u = np.max(np.abs(traj["u"]), axis=1)
+    sizes = []
+    for t_end, settle, threshold in ((0.3, None, 1e6), (0.45, 0.1, 1e6), (0.5, 0.2, float(np.median(x[200:])))):
+        over = [] if settle is None else [f"sim.settle={settle}"]
+        res, q = _run("two_link", f"sim.t_end={t_end}", *over, f"sim.divergence_threshold={threshold}",
+                      trajectories=False)
+        sizes.append(sim._run._cache_size())
+        n = q.n_steps
+        window = np.arange(n + 1) * q.dt >= q.settle_time - 1e-9 * q.dt
+        diverged = bool(np.any(x[1 : n + 1][window[1:]] > threshold))
+        m = {k: np.asarray(v)[0] for k, v in res.metrics.items()}
+        assert (m["status"] == Status.DIVERGED) == diverged
+        assert m["t_final"] == pytest.approx(t_end, rel=1e-15)
+        if not diverged:
+            assert m["peak_torque"] == peak_u[: n + 1].max()
+            np.testing.assert_allclose(m["rms_error"], np.sqrt(np.mean(e[: n + 1][window] ** 2)), rtol=1e-13)
+            np.testing.assert_allclose(m["ultimate_bound"], e[: n + 1][window].max(), rtol=1e-15)
+            np.testing.assert_allclose(m["rms_torque"], np.sqrt(np.mean(np.sum(traj["u"][: n + 1] ** 2, axis=1))),
+                                       rtol=1e-13)
+    assert sizes[0] == sizes[1] == sizes[2]
+    assert Status.DIVERGED == m["status"]  # the low threshold did decide the last verdict

@@ -92,22 +92,29 @@ def test_step_for_picks_the_largest_step_on_the_ladder_of_halvings():
 
 def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_threshold():
     """Runs that differ only in t_end, the measuring window, the recording stride and the
-    threshold share one compiled start program (the times along the run are data), and its
-    stable steps equal those of the start Jacobians computed under each run's own settings."""
+    threshold share one compiled start program (the times along the run and the stepper's span
+    are data), and its stable steps are those of the start Jacobians at each run's own times.
+    Both are computed by the engine's launch on the batch placed as the engine places it: on
+    this box's AMD EPYC (AVX2, no AVX-512) the program for 2 members on one device and the one
+    for 2 members on each of two devices differ by 1 ulp in some Jacobian entries (12-17)."""
+    from fjtune.sim import shard
+    from fjtune.sim.problem import padded_chunks
     from fjtune.sim.simulate import _reference_rows, _start_jacobians
 
     base = fjtune.load("two_link", "sim.t_end=0.2")
     params = stack([base.params, base.params.replace(gains=base.params.gains * 3)])
-    rows, idx = _reference_rows(params)
+    (_, chunk), = padded_chunks(params, shard.round_to_devices(2))
+    rows, idx = _reference_rows(chunk)
+    placed, rows = shard.place(chunk, rows)
     sizes = []
     for extra in ((), ("sim.t_end=0.5", "sim.settle=0.1", "sim.save_every=0.002", "sim.divergence_threshold=1e4")):
         q = fjtune.load("two_link", "sim.t_end=0.2", *extra)
         eng = Engine(q.robot, q.controller, q.settings)
         got = eng.start_stiffness(params, 3)
         sizes.append(_start_jacobians._cache_size())
-        st = eng.stepper(q.settings.dt)  # the run's own settings, not the start's shared ones
+        st = eng.stepper(q.settings.dt)
         times = np.linspace(0.0, q.settings.t_end, 4)[1:]
-        jac = np.asarray(forward.start_jacobians(st, params, rows, idx, times))
+        jac = np.asarray(_start_jacobians(st, placed, rows, idx, times))[:, :2]
         np.testing.assert_array_equal(got, np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
     assert sizes[1] == sizes[0]  # the second run compiled nothing new
 

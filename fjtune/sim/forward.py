@@ -13,11 +13,10 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from . import metrics, scan
-from .problem import SimParams, SimSettings
+from .problem import SimParams
 from .step import (NONFINITE_BIT, Carry, Constants, Stepper, batch_last, phases, reference_at_zero, reference_table,
                    status_of)
 
@@ -47,14 +46,16 @@ def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> j
     return jax.vmap(lambda e: jax.jvp(F, (Y,), (e,))[1], out_axes=1)(basis)
 
 
-def sample_chunks(n_steps: int, length: int, points: int) -> tuple[int, ...]:
-    """The chunks after which the Jacobian is taken: ``points`` of them, evenly along the run,
-    the last one included."""
-    total = -(-n_steps // length)
-    return tuple(sorted({int(round(v)) for v in np.linspace(0, total - 1, points + 1)[1:]})) if points else ()
+def sample_chunks(n_steps, points: int) -> jax.Array:
+    """The chunks after which the Jacobian is taken: ``points`` of them, evenly along the run
+    (chunk round(j (C - 1) / points) of C for j = 1..points, halves to even), the last one
+    included; a short run may name a chunk twice (its later slots stay zero)."""
+    last = scan.n_chunks(n_steps) - 1
+    q, r = jnp.divmod(jnp.arange(1, points + 1, dtype=jnp.int32) * last, points)
+    return q + ((2 * r > points) | ((2 * r == points) & (q % 2 == 1))).astype(jnp.int32)
 
 
-def _record(stepper: Stepper, carry: Carry, qr) -> dict:
+def _record(carry: Carry, qr) -> dict:
     y = carry.y
     B = y.q1.shape[-1]
     eta = jnp.concatenate(jax.tree.leaves(y.c)) if jax.tree.leaves(y.c) else jnp.zeros((0, B), y.q1.dtype)
@@ -62,102 +63,85 @@ def _record(stepper: Stepper, carry: Carry, qr) -> dict:
             "qr": jnp.broadcast_to(qr, y.q1.shape)}
 
 
-# The static arguments of run and start_jacobians (also for the launches that jit around them).
-RUN_STATIC = ("stepper", "shared_delays", "save_stride", "jac_points")
-START_STATIC = ("stepper",)
+# The static arguments of run and start_jacobians (also for the launches that jit around them):
+# the stepper is a pytree whose structure is static and whose span is data.
+RUN_STATIC = ("shared_delays", "save_stride", "save_points", "jac_points")
 
 
 @partial(jax.jit, static_argnames=RUN_STATIC)
 def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, shared_delays: bool,
-        save_stride: int = 0, jac_points: int = 0):
-    """Simulate the batch ``params`` (leading batch axis B).
+        save_stride: int = 0, save_points: int = 0, jac_points: int = 0):
+    """Simulate the batch ``params`` (leading batch axis B) over ``stepper.span``.
 
     ``ref_rows``: the batch's distinct reference rows (leading axis R; only ``ref`` and
-    ``plant.theta0`` are read), ``ref_idx``: each member's row (None: one row for all). ``shared_delays``: every member's delay windows have the same
-    offsets (one slice per read). ``save_stride``: record the trajectory every this many steps
-    (0: no trajectory). ``jac_points``: Jacobians along the run (:func:`sample_chunks`).
+    ``plant.theta0`` are read), ``ref_idx``: each member's row (None: one row for all).
+    ``shared_delays``: every member's delay windows have the same offsets (one slice per read).
+    ``save_stride``: record the trajectory every this many steps (0: no trajectory), at
+    ``save_points`` points (``n_steps // save_stride + 1``: static, it is the output's shape).
+    ``jac_points``: Jacobians along the run (:func:`sample_chunks`).
 
     Returns (metrics: name -> (B,), trajectory: name -> (B, T, k) or None, Jacobians
     (points, B, S, S) or None).
     """
-    s, loop = stepper.settings, stepper.loop
-    h, n_steps = s.dt, s.n_steps
+    loop, h, n_steps = stepper.loop, stepper.settings.dt, stepper.span.n_steps
     p = batch_last(params)
     c = stepper.constants(p, shared_delays)
     shared = ref_idx is None
     ref0 = _select_rows(reference_at_zero(loop, ref_rows), shared, ref_idx)
     carry = stepper.init(c, ref0)
-    first = _record(stepper, carry, ref0.qr) if save_stride > 0 else None
     B, S = p.x0.shape[-1], carry.y.rows().shape[0]
     save = save_stride > 0
-    length = scan.chunk_length(n_steps, save_stride if save else 1)
-    samples = jnp.asarray(sample_chunks(n_steps, length, jac_points), jnp.int32)
+    # Row k // stride of the records at each recorded step; the other steps write a spare last row.
+    records = (jax.tree.map(lambda a: jnp.zeros((save_points + 1,) + a.shape, a.dtype).at[0].set(a),
+                            _record(carry, ref0.qr)) if save else None)
+    samples = sample_chunks(n_steps, jac_points)
     jacs = jnp.zeros((jac_points, S, S, B), p.x0.dtype) if jac_points else None
 
-    def advance(state, steps: int, index):
-        carry, jacs = state
+    def begin(state, index):
+        carry = state[0]
         # Re-anchor the perturbation phases exactly at the chunk start.
         carry = dataclasses.replace(carry, phase=phases(c.p, carry.k.astype(p.x0.dtype) * h))
-        table = _select_rows(reference_table(loop, ref_rows, carry.k, steps, h), shared, ref_idx)
+        table = _select_rows(reference_table(loop, ref_rows, carry.k, scan.TIME_CHUNK, h), shared, ref_idx)
         refs = (jax.tree.map(lambda a: a[:, 0], table), jax.tree.map(lambda a: a[:, 1], table))  # (half, end)
+        return (carry,) + state[1:], refs
 
-        def one(state, r):
-            return stepper.step(c, *state, r), None
-
-        state = (carry, stepper.windows(c, carry.buf, carry.k))
+    def step(state, refs):
+        carry, wins, records, jacs = state
+        carry, wins = stepper.step(c, carry, wins, refs)
         if save:
-            blocks, tail = divmod(steps, save_stride)
+            row = jnp.where(carry.k % save_stride == 0, carry.k // save_stride, save_points)
+            records = jax.tree.map(lambda r, a: lax.dynamic_update_index_in_dim(r, a, row, 0), records,
+                                   _record(carry, refs[1].qr))
+        return carry, wins, records, jacs
 
-            def block(state, rs):
-                state, _ = lax.scan(one, state, rs)
-                return state, _record(stepper, state[0], rs[1].qr[-1])
+    def end(state, index, refs):
+        carry, wins, records, jacs = state
+        hit = samples == index
+        # The reference at the carry's time: the end sample of the chunk's last step.
+        last = jax.tree.map(lambda a: lax.dynamic_index_in_dim(a, carry.k - 1 - index * scan.TIME_CHUNK, 0, False), refs[1])
+        jacs = lax.cond(jnp.any(hit),
+                        lambda: lax.dynamic_update_index_in_dim(jacs, jacobian(stepper, c, carry, last), jnp.argmax(hit), 0),
+                        lambda: jacs)
+        return carry, wins, records, jacs
 
-            split = lambda a: a[: blocks * save_stride].reshape((blocks, save_stride) + a.shape[1:])
-            state, ys = lax.scan(block, state, jax.tree.map(split, refs))
-            if tail:
-                state, _ = lax.scan(one, state, jax.tree.map(lambda a: a[blocks * save_stride :], refs))
-        else:
-            state, _ = lax.scan(one, state, refs)
-            ys = None
-        carry = state[0]
-        if jac_points:
-            hit = samples == index
-            last = jax.tree.map(lambda a: a[-1], refs[1])
-            jacs = lax.cond(jnp.any(hit),
-                            lambda: lax.dynamic_update_index_in_dim(jacs, jacobian(stepper, c, carry, last),
-                                                                    jnp.argmax(hit), 0),
-                            lambda: jacs)
-        return (carry, jacs), ys
-
-    (carry, jacs), outs = scan.drive((carry, jacs), n_steps, length, advance)
+    state = (carry, stepper.windows(c, carry.buf, carry.k), records, jacs)
+    carry, _, records, jacs = scan.drive(state, n_steps, begin, step, end if jac_points else None)
     status = status_of(carry.flags)
     out = metrics.finish(carry.acc, status)
     stopped = (carry.flags & NONFINITE_BIT) != 0
-    out["t_final"] = jnp.where(stopped, (carry.k_stop - 1).astype(p.x0.dtype) * h, n_steps * h)
-    traj = None
-    if save:
-        parts = [jax.tree.map(lambda a: a.reshape((a.shape[0] * a.shape[1],) + a.shape[2:]), ys) for ys in outs if ys is not None]
-        traj = jax.tree.map(lambda a, *b: jnp.moveaxis(jnp.concatenate((a[None],) + b), -1, 0), first, *parts)
+    out["t_final"] = jnp.where(stopped, (carry.k_stop - 1).astype(p.x0.dtype) * h, n_steps.astype(p.x0.dtype) * h)
+    traj = jax.tree.map(lambda a: jnp.moveaxis(a[:save_points], -1, 0), records) if save else None
     if jac_points:
         jacs = jnp.moveaxis(jacs, -1, 1)
     return out, traj, jacs
 
 
-def start_stepper(stepper: Stepper) -> Stepper:
-    """``stepper`` as :func:`start_jacobians` needs it: the run's length, measuring window,
-    recording stride and threshold do not enter the Jacobians at the start, so they are set to
-    one value, and runs that differ only in them share one compiled program."""
-    s = stepper.settings
-    return dataclasses.replace(stepper, settings=dataclasses.replace(
-        s, t_end=s.dt, settle=None, save_every=s.dt, divergence_threshold=SimSettings.divergence_threshold))
-
-
-@partial(jax.jit, static_argnames=START_STATIC)
+@jax.jit
 def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, times):
     """The Jacobians that choose the step before a run: at t = 0, and with the initial state
     held at the ``times`` (points,) along the run (theta(t) moves the spectrum; the state's
     share is checked by the Jacobians :func:`run` takes along the actual run). (points + 1, B,
-    S, S). The times are data, so a run's length never recompiles this (see :func:`start_stepper`)."""
+    S, S). The times and the stepper's span are data: a run's length never recompiles this."""
     p = batch_last(params)
     c = stepper.constants(p, True)
     shared = ref_idx is None

@@ -8,7 +8,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from ..errors import FjtuneError
 from ..model.plant import PlantParams
@@ -66,9 +66,38 @@ class SimSettings:
 
     @property
     def buffer_len(self) -> int:
+        return self.program().buffer_len
+
+    def program(self) -> StepSettings:
+        """What the compiled step depends on (the rest is data: :meth:`span`)."""
         # Room for the longest delay plus the 3-point read window; a power of two so that nearby
         # delays share one compiled program.
-        return int(round(self.tau_max / self.dt)) + 4
+        return StepSettings(dt=self.dt, buffer_len=int(round(self.tau_max / self.dt)) + 4, switching=self.switching)
+
+    def span(self) -> Span:
+        """The run's length, measuring window and threshold, as data for the compiled program."""
+        return Span(n_steps=np.int32(self.n_steps), settle_time=float(self.settle_time),
+                    threshold=float(self.divergence_threshold))
+
+
+@dataclasses.dataclass(frozen=True)
+class StepSettings:
+    """The batch-wide settings a compiled step depends on (static): a new value recompiles."""
+
+    dt: float
+    buffer_len: int  # grid points the delay ring buffer holds
+    switching: str
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Span:
+    """The run's extent as data, so that runs differing only in their length, measuring window
+    or threshold share one compiled program (Python floats: they take the run's precision)."""
+
+    n_steps: Int[Array, ""]
+    settle_time: Float[Array, ""]  # start of the measuring window [t_s, t_end]
+    threshold: Float[Array, ""]  # |x| above it is growth (SimSettings.divergence_threshold)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,10 +1,11 @@
-"""The chunked scan driver that the forward run and the sensitivities share.
+"""The chunked loop driver that the forward run and the sensitivities share.
 
-A run of n steps is an outer ``lax.scan`` over chunks of ``length`` steps (time-only inputs are
-tabulated per chunk: whole-chunk kernels instead of work inside every step), then, if
-``length`` does not divide n, one more chunk of the rest. Choosing ``length`` as a divisor of n
-where one is near :data:`TIME_CHUNK` avoids that second copy of the step in the program
-(compiling the step is most of the compile time).
+A run of n steps is an outer loop over chunks of :data:`TIME_CHUNK` steps (time-only inputs
+are tabulated per chunk: whole-chunk kernels instead of work inside every step) and an inner
+loop over the chunk's steps; the last chunk is cut short. n is data (the
+:class:`~.problem.Span`), so both loops are while loops and one program runs every length,
+with the step compiled once (compiling the step is most of a program's compile time).
+Forward mode (``jax.jvp``, ``jax.jacfwd``) differentiates through them; reverse mode does not.
 """
 
 from __future__ import annotations
@@ -12,31 +13,28 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 from jax import lax
 
 TIME_CHUNK = 128  # steps whose time-only inputs are computed together
 
 
-def chunk_length(n_steps: int, multiple: int = 1) -> int:
-    """Steps per chunk: a multiple of ``multiple`` (the recording stride) near TIME_CHUNK that
-    divides ``n_steps`` where there is one, else the multiple nearest TIME_CHUNK."""
-    base = multiple * max(1, TIME_CHUNK // multiple)
-    for length in range(base, base // 2, -multiple):
-        if length > 0 and n_steps % length == 0:
-            return length
-    return base
+def n_chunks(n_steps) -> jax.Array:
+    """Chunks of a run of ``n_steps`` steps (the last one may be short)."""
+    return (n_steps + TIME_CHUNK - 1) // TIME_CHUNK
 
 
-def drive(carry, n_steps: int, length: int, advance: Callable):
-    """``advance(carry, length, index) -> (carry, out)`` over n_steps in chunks of ``length``;
-    returns (carry, [outs of the scanned chunks stacked, out of the rest]) (empty parts left out).
-    ``index`` is the chunk's number (traced in the scan)."""
-    n_chunks, rest = divmod(n_steps, length)
-    outs = []
-    if n_chunks:
-        carry, ys = lax.scan(lambda c, i: advance(c, length, i), carry, jax.numpy.arange(n_chunks))
-        outs.append(ys)
-    if rest:
-        carry, ys = advance(carry, rest, jax.numpy.asarray(n_chunks))
-        outs.append(jax.tree.map(lambda a: a[None], ys))
-    return carry, outs
+def drive(state, n_steps, begin: Callable, step: Callable, end: Callable | None = None):
+    """``n_steps`` (an integer scalar, traced) steps of ``step(state, inputs) -> state`` in chunks.
+
+    ``begin(state, index) -> (state, inputs)`` at each chunk's start (index: the chunk's number;
+    inputs: leaves with a leading axis of TIME_CHUNK, row j for the chunk's step j);
+    ``end(state, index, inputs) -> state`` after each chunk. Returns the final state."""
+
+    def chunk(i, state):
+        state, inputs = begin(state, i)
+        one = lambda j, s: step(s, jax.tree.map(lambda a: lax.dynamic_index_in_dim(a, j, 0, keepdims=False), inputs))
+        state = lax.fori_loop(0, jnp.minimum(TIME_CHUNK, n_steps - i * TIME_CHUNK), one, state)
+        return state if end is None else end(state, i, inputs)
+
+    return lax.fori_loop(0, n_chunks(n_steps), chunk, state)

@@ -107,22 +107,25 @@ class Engine:
     memory_budget_mb: float = 2048.0
     progress: bool = False
 
-    def stepper(self, dt: float) -> Stepper:
-        return Stepper(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]),
-                       dataclasses.replace(self.settings, dt=float(dt)))
+    def at(self, dt: float) -> SimSettings:
+        """The settings with the step ``dt``."""
+        return dataclasses.replace(self.settings, dt=float(dt))
 
-    def _chunks(self, params: SimParams, st: Stepper, save: bool):
+    def stepper(self, dt: float) -> Stepper:
+        return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), self.at(dt))
+
+    def _chunks(self, params: SimParams, s: SimSettings, save: bool):
         """(members in order, [(real members, chunk, shared delays)]): members ordered by their
         delay windows so that chunks share them where the batch allows."""
         B = batch_size(params)
-        keys = _delay_keys(params, st.settings.dt)
+        keys = _delay_keys(params, s.dt)
         order = np.lexsort(keys.T[::-1])
-        need = member_bytes(self.robot, st.settings, save) / 2**20
+        need = member_bytes(self.robot, s, save) / 2**20
         if need > self.memory_budget_mb:  # one member alone: refuse before XLA tries the allocation
             raise FjtuneError("sim.memory_budget_mb", self.memory_budget_mb,
-                              f"one member at step {st.settings.dt:.3g} s needs {need:.0f} MiB (its delay buffer holds "
-                              f"{st.settings.buffer_len} grid points); allow more, or a larger step (lower gains)")
-        size = self.chunk_size or chunk_size_for(self.robot, st.settings, save, self.memory_budget_mb)
+                              f"one member at step {s.dt:.3g} s needs {need:.0f} MiB (its delay buffer holds "
+                              f"{s.buffer_len} grid points); allow more, or a larger step (lower gains)")
+        size = self.chunk_size or chunk_size_for(self.robot, s, save, self.memory_budget_mb)
         if jax.default_backend() == "cpu":
             size = min(size, CPU_TILE * jax.device_count())
         # a batch smaller than a chunk is padded to a power of two: the groups by step and the
@@ -138,9 +141,10 @@ class Engine:
         """Every member of ``params`` at step ``dt``: (metrics (B,), trajectories (B, T, k) or
         None, Jacobians (points, B, S, S) or None), in the members' order."""
         release_programs_if_crowded()  # before this run compiles: a long job's programs pile up
-        st = self.stepper(dt)
-        stride = st.settings.save_stride if save else 0
-        order, chunks = self._chunks(params, st, save)
+        st, s = self.stepper(dt), self.at(dt)
+        stride = s.save_stride if save else 0
+        points = s.n_steps // stride + 1 if save else 0
+        order, chunks = self._chunks(params, s, save)
         if self.progress and len(chunks) > 1:
             from tqdm.auto import tqdm
 
@@ -152,7 +156,7 @@ class Engine:
             if idx is not None:
                 idx = shard.place(idx)[0]
             launched.append((m, _run(st, placed, rows, idx, shared_delays=shared, save_stride=stride,
-                                     jac_points=jac_points)))
+                                     save_points=points, jac_points=jac_points)))
         pieces = []
         for m, out in launched:
             met, traj, jac = shard.fetch(out)
@@ -167,7 +171,7 @@ class Engine:
 
     def start_stiffness(self, params: SimParams, points: int) -> np.ndarray:
         """Each member's stable step from the Jacobians at the start (:func:`forward.start_jacobians`)."""
-        st = forward.start_stepper(self.stepper(self.settings.dt))
+        st = self.stepper(self.settings.dt)
         times = np.linspace(0.0, self.settings.t_end, points + 1)[1:]
         B = batch_size(params)
         size = shard.round_to_devices(min(self.chunk_size or 4096, 1 << (B - 1).bit_length()))
@@ -184,7 +188,7 @@ class Engine:
 
 # The engine's launches (compile options only at the top level: see .compiler).
 _run = compiler.top_level(forward.run, static_argnames=forward.RUN_STATIC)
-_start_jacobians = compiler.top_level(forward.start_jacobians, static_argnames=forward.START_STATIC)
+_start_jacobians = compiler.top_level(forward.start_jacobians)
 
 
 def simulate(

@@ -34,7 +34,7 @@ from ..control.base import Nominal
 from ..model.reference import RefSample, reference_sample
 from . import delay, metrics
 from .closed_loop import ClosedLoop, State, axpy
-from .problem import SimParams, SimSettings
+from .problem import SimParams, SimSettings, Span, StepSettings
 from .status import Status
 
 # Flag bits of a member's run (reduced to a Status by status_of).
@@ -87,10 +87,17 @@ def phases(p: SimParams, t) -> Float[Array, "2 P B"]:
 
 @dataclasses.dataclass(frozen=True)
 class Stepper:
-    """The step of one compiled program: structure and settings (static); numbers in Constants."""
+    """The step of one compiled program, a pytree: the closed loop's structure and the step's
+    settings are static (part of the program), the run's :class:`~.problem.Span` is data (a new
+    length, window or threshold runs the same program); the numbers are in :class:`Constants`."""
 
     loop: ClosedLoop
-    settings: SimSettings
+    settings: StepSettings
+    span: Span
+
+    @classmethod
+    def of(cls, loop: ClosedLoop, settings: SimSettings) -> Stepper:
+        return cls(loop, settings.program(), settings.span())
 
     @property
     def blind(self) -> bool:
@@ -152,7 +159,7 @@ class Stepper:
         modes = (s1, s2, jnp.broadcast_to(sw, (B,)))
         f0, u0 = self.derivative(c, y0, theta0, ref0, forces, modes, z0)
         acc = metrics.update(metrics.start(B, dtype), y0.q1 - ref0.qr, u0, jnp.sqrt(jnp.sum(p.x0 * p.x0, axis=0)),
-                             jnp.asarray(s.settle_time <= 0), jnp.ones(B, bool), p.plant.torque_limit)
+                             jnp.asarray(self.span.settle_time <= 0), jnp.ones(B, bool), p.plant.torque_limit)
         return Carry(
             k=jnp.zeros((), jnp.int32), y=y0, f=f0, u=u0, z=z0, modes=modes,
             next_switch=jnp.broadcast_to(loop.first_switch(dtype), (B,)),
@@ -213,8 +220,8 @@ class Stepper:
         x_norm = jnp.sqrt(sum(jnp.sum(a * a, axis=0) for a in y_new.x))
         alive = (carry.flags & NONFINITE_BIT) == 0
         take = alive & finite
-        in_window = (t + h) >= s.settle_time - 1e-9 * h
-        big = take & (x_norm > s.divergence_threshold)
+        in_window = (t + h) >= self.span.settle_time - 1e-9 * h
+        big = take & (x_norm > self.span.threshold)
         flags = (carry.flags | jnp.where(alive & ~finite, NONFINITE_BIT, 0) | jnp.where(big, OVER_BIT, 0)
                  | jnp.where(big & in_window, OVER_IN_WINDOW_BIT, 0))
         acc = metrics.update(carry.acc, y_new.q1 - ref_end.qr, u_new, x_norm, in_window, take, c.p.plant.torque_limit)
@@ -224,6 +231,9 @@ class Stepper:
             flags=flags, k_stop=jnp.where(alive & ~finite, k_new, carry.k_stop),
         )
         return new, delay.layout(y_new.x, f_new.q1d, f_new.q2d)
+
+
+jax.tree_util.register_dataclass(Stepper, data_fields=["span"], meta_fields=["loop", "settings"])
 
 
 def status_of(flags: Int[Array, " B"]) -> Int[Array, " B"]:

@@ -66,7 +66,7 @@ def _smooth(acc: metrics.Accumulator) -> dict:
     return {"rms_error": e, "rms_torque": u, "smooth_peak": metrics.smooth_peak(acc)}
 
 
-STATIC = ("stepper", "shared_delays", "param_fn")  # run's static arguments (also for jits around it)
+STATIC = ("shared_delays", "param_fn")  # run's static arguments (also for jits around it)
 
 
 @partial(jax.jit, static_argnames=STATIC)
@@ -78,8 +78,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
     not differentiated) and ``status``; derivatives: ``d_<measure>`` (B, m) for the three
     smooth ones. ``ref_rows``/``ref_idx``: as :func:`fjtune.sim.forward.run`.
     """
-    s, loop = stepper.settings, stepper.loop
-    h, n_steps = s.dt, s.n_steps
+    loop, h = stepper.loop, stepper.settings.dt
     c0 = stepper.constants(batch_last(params), shared_delays)
     with_theta = lambda th: dataclasses.replace(c0, p=param_fn(c0.p, th))
     m = theta.shape[0]
@@ -122,17 +121,15 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
         new = _join(core_like, nr, no)
         carry = dataclasses.replace(new, buf=delay.push_row(carry.buf, new.k, row))
         tbuf = delay.push_row(tbuf, new.k, trow)
-        return (carry, tnr, tbuf) + fetch(carry, tbuf), None
+        return (carry, tnr, tbuf) + fetch(carry, tbuf)
 
-    def advance(state, steps: int, index):
+    def begin(state, index):
         carry = state[0]
         carry = dataclasses.replace(carry, phase=phases(c0.p, carry.k.astype(c0.p.x0.dtype) * h))
-        table = _select_rows(reference_table(loop, ref_rows, carry.k, steps, h), shared, ref_idx)
-        refs = (jax.tree.map(lambda a: a[:, 0], table), jax.tree.map(lambda a: a[:, 1], table))
-        return lax.scan(step, (carry,) + state[1:], refs)[0], None
+        table = _select_rows(reference_table(loop, ref_rows, carry.k, scan.TIME_CHUNK, h), shared, ref_idx)
+        return (carry,) + state[1:], (jax.tree.map(lambda a: a[:, 0], table), jax.tree.map(lambda a: a[:, 1], table))
 
-    length = scan.chunk_length(n_steps)
-    (carry, tcore, *_), _ = scan.drive((carry, tcore, tbuf) + fetch(carry, tbuf), n_steps, length, advance)
+    carry, tcore, *_ = scan.drive((carry, tcore, tbuf) + fetch(carry, tbuf), stepper.span.n_steps, begin, step)
     core = dataclasses.replace(carry, buf=None)
     zeros = [jnp.zeros_like(a) for a in _split(core)[1]]  # the tangents of what has none
     tacc = jax.vmap(lambda t: _join(core_like, t, zeros).acc)(tcore)

@@ -77,7 +77,7 @@ def _by_tangents(stepper, params, rows, idx, theta, shared, free):
                                      param_fn=log_gains_setter(free)))
 
 
-@partial(compiler.top_level, static_argnums=(0, 5, 6))
+@partial(compiler.top_level, static_argnums=(5, 6))
 def _by_jacfwd(stepper, params, rows, idx, theta, shared, free):
     set_gains = log_gains_setter(free)
     to_last = lambda a: jnp.moveaxis(a, 0, -1)
@@ -115,7 +115,7 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     batch = batch_function(gradient)
-    stepper = Stepper(ClosedLoop(robot.plant, CONTROLLERS[controller]), settings)
+    stepper = Stepper.of(ClosedLoop(robot.plant, CONTROLLERS[controller]), settings)
     # Strong float64 leaves (as simulate makes them): weak-typed scalars from the config would
     # otherwise give the same batch a second compiled program.
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)

@@ -118,7 +118,8 @@ class Probe:
         if idx is not None:
             idx = shard.place(idx)[0]
         stepper = self._engine.stepper(self.settings.dt)
-        out = shard.fetch(_jvp_run(stepper, self.box, self.measure, self.power, stride, shared, self.base, rows, idx,
+        points = len(self._window) if stride else 0
+        out = shard.fetch(_jvp_run(stepper, self.box, self.measure, self.power, stride, points, shared, self.base, rows, idx,
                                    jnp.asarray(self._window, dtype), zp, tp))
         (smooth, true, status), dsmooth = out
         self.jvp_members_run += B
@@ -127,13 +128,14 @@ class Probe:
         return center, cut(dsmooth)
 
 
-@partial(compiler.top_level, static_argnames=("stepper", "box", "measure", "power", "stride", "shared"))
-def _jvp_run(stepper, box: Box, measure: str, power: int, stride: int, shared: bool, base: SimParams, rows, idx,
+@partial(compiler.top_level, static_argnames=("box", "measure", "power", "stride", "points", "shared"))
+def _jvp_run(stepper, box: Box, measure: str, power: int, stride: int, points: int, shared: bool, base: SimParams, rows, idx,
              window: Float[Array, " T"], z: Float[Array, "B d"], tangent: Float[Array, "B d"]):
     """((stand-in, true measure, status), d stand-in along ``tangent``) of every member."""
 
     def f(zz):
-        met, traj, _ = forward.run(stepper, box.members(base, zz), rows, idx, shared_delays=shared, save_stride=stride)
+        met, traj, _ = forward.run(stepper, box.members(base, zz), rows, idx, shared_delays=shared, save_stride=stride,
+                                   save_points=points)
         return stand_in(measure, met, traj, window, power), (met[measure], met["status"])
 
     value, dvalue, (true, status) = jax.jvp(f, (z,), (tangent,), has_aux=True)
