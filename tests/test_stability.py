@@ -93,19 +93,13 @@ def test_step_for_picks_the_largest_step_on_the_ladder_of_halvings():
 def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_threshold():
     """Runs that differ only in t_end, the measuring window, the recording stride and the
     threshold share one compiled start program (the times along the run and the stepper's span
-    are data), and its stable steps are those of the start Jacobians at each run's own times.
-    Both are computed by the engine's launch on the batch placed as the engine places it: on
-    this box's AMD EPYC (AVX2, no AVX-512) the program for 2 members on one device and the one
-    for 2 members on each of two devices differ by 1 ulp in some Jacobian entries (12-17)."""
-    from fjtune.sim import shard
-    from fjtune.sim.problem import padded_chunks
+    are data), and its stable steps are those of the start Jacobians at each run's own times
+    (computed here on the two members alone, on one device, by a plain jit: see the next test)."""
     from fjtune.sim.simulate import _reference_rows, _start_jacobians
 
     base = fjtune.load("two_link", "sim.t_end=0.2")
     params = stack([base.params, base.params.replace(gains=base.params.gains * 3)])
-    (_, chunk), = padded_chunks(params, shard.round_to_devices(2))
-    rows, idx = _reference_rows(chunk)
-    placed, rows = shard.place(chunk, rows)
+    rows, idx = _reference_rows(params)
     sizes = []
     for extra in ((), ("sim.t_end=0.5", "sim.settle=0.1", "sim.save_every=0.002", "sim.divergence_threshold=1e4")):
         q = fjtune.load("two_link", "sim.t_end=0.2", *extra)
@@ -114,9 +108,46 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
         sizes.append(_start_jacobians._cache_size())
         st = eng.stepper(q.settings.dt)
         times = np.linspace(0.0, q.settings.t_end, 4)[1:]
-        jac = np.asarray(_start_jacobians(st, placed, rows, idx, times))[:, :2]
+        jac = np.asarray(forward.start_jacobians(st, params, rows, idx, times))  # another jit's cache
         np.testing.assert_array_equal(got, np.min(stability.stable_step(stability.eigenvalues(jac)), axis=0))
     assert sizes[1] == sizes[0]  # the second run compiled nothing new
+
+
+def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices():
+    """The closed loop's Jacobians of a batch on one device equal, bit for bit, those of the
+    same batch split over two (the engine's placement), and each column equals a single jvp
+    along that unit vector. With the columns as one vmap, XLA compiled the two placements
+    differently and d(q1'')/d(q1) came out 1 ulp apart on this box's AMD EPYC (12-17), so a
+    member's stable step and step margin depended on the device count."""
+    from fjtune.sim import shard
+    from fjtune.sim.problem import padded_chunks
+    from fjtune.sim.simulate import _reference_rows, _start_jacobians
+    from fjtune.sim.step import batch_last
+
+    assert jax.device_count() >= 2, "the tests run on two CPU devices (fjtune.configure in conftest)"
+    p = fjtune.load("two_link", "sim.t_end=0.5")
+    params = stack([p.params, p.params.replace(gains=p.params.gains * 3)])
+    st = Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)
+    times = np.linspace(0.0, 0.5, 4)[1:]
+    (_, chunk), = padded_chunks(params, 2 * jax.device_count())
+    rows, idx = _reference_rows(chunk)
+    one = np.asarray(_start_jacobians(st, chunk, rows, idx, times))
+    placed, prow = shard.place(chunk, rows)
+    assert len(placed.gains.sharding.device_set) == jax.device_count()
+    split = np.asarray(_start_jacobians(st, placed, prow, idx, times))
+    np.testing.assert_array_equal(split, one)
+    # each column against one jvp of the right-hand side along e_j, at t = 0
+    c = st.constants(batch_last(chunk), True)
+    ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
+    carry = st.init(c, ref0)
+    k = carry.k - 1
+    forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
+    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
+    F = lambda y: st.derivative(c, carry.y.from_rows(y), theta, ref0, forces, carry.modes, carry.z)[0].rows()
+    Y = carry.y.rows()
+    for j in (0, 2, Y.shape[0] - 1):
+        col = jax.jit(lambda e: jax.jvp(F, (Y,), (e,))[1])(jnp.zeros_like(Y).at[j].set(1.0))
+        np.testing.assert_allclose(one[0][:, :, j], np.asarray(col).T, rtol=1e-13, atol=1e-12)
 
 
 def test_jacobian_is_the_derivative_of_the_right_hand_side():

@@ -33,8 +33,11 @@ def _select_rows(tree, shared: bool, idx):
 def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> jax.Array:
     """d(dy/dt)/dy of every member at the carry's time, the delayed states and the switching
     signals held: (S, S, B). Column j is the jvp along e_j for the whole batch (members are
-    independent columns), the S columns one vmap (one trace). ``ref``: the reference sample at
-    that time; ``theta``: theta there (default: from the carry's phases)."""
+    independent columns). The S columns are a loop, not a vmap: XLA compiled the vmapped
+    columns differently for a batch on one device and one split over two, and some entries
+    came out 1 ulp apart (12-17, AMD EPYC); the loop's columns are the same on both, and cost
+    12 ms more per start at 256 members. ``ref``: the reference sample at that time;
+    ``theta``: theta there (default: from the carry's phases)."""
     if theta is None:
         theta = c.p.plant.theta0 + c.pert * carry.phase[0]
     k = carry.k - 1  # the end read of the last step is at time t
@@ -43,7 +46,7 @@ def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> j
     F = lambda rows: stepper.derivative(c, y0.from_rows(rows), theta, ref, forces, carry.modes, carry.z)[0].rows()
     Y = y0.rows()
     basis = jnp.broadcast_to(jnp.eye(Y.shape[0], dtype=Y.dtype)[:, :, None], (Y.shape[0],) + Y.shape)
-    return jax.vmap(lambda e: jax.jvp(F, (Y,), (e,))[1], out_axes=1)(basis)
+    return jnp.moveaxis(lax.map(lambda e: jax.jvp(F, (Y,), (e,))[1], basis), 0, 1)
 
 
 def sample_chunks(n_steps, points: int) -> jax.Array:
