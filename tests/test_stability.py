@@ -113,6 +113,21 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
     assert sizes[1] == sizes[0]  # the second run compiled nothing new
 
 
+def _rhs_at_start(st, params, rows):
+    """(the carry at t = 0, y (S, B) -> dy/dt there with the delayed states and switching
+    signals held): what forward.jacobian differentiates."""
+    from fjtune.sim.step import batch_last
+
+    c = st.constants(batch_last(params), True)
+    ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
+    carry = st.init(c, ref0)
+    k = carry.k - 1
+    forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
+    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
+    at = lambda y: carry.y.from_rows(jnp.asarray(y))  # the state from its stacked rows (S, B)
+    return carry, lambda y: st.derivative(c, at(y), theta, ref0, forces, carry.modes, carry.z)[0].rows()
+
+
 def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices():
     """The closed loop's Jacobians of a batch on one device equal, bit for bit, those of the
     same batch split over two (the engine's placement), and each column equals a single jvp
@@ -122,7 +137,6 @@ def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices()
     from fjtune.sim import shard
     from fjtune.sim.problem import padded_chunks
     from fjtune.sim.simulate import _reference_rows, _start_jacobians
-    from fjtune.sim.step import batch_last
 
     assert jax.device_count() >= 2, "the tests run on two CPU devices (fjtune.configure in conftest)"
     p = fjtune.load("two_link", "sim.t_end=0.5")
@@ -137,13 +151,7 @@ def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices()
     split = np.asarray(_start_jacobians(st, placed, prow, idx, times))
     np.testing.assert_array_equal(split, one)
     # each column against one jvp of the right-hand side along e_j, at t = 0
-    c = st.constants(batch_last(chunk), True)
-    ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
-    carry = st.init(c, ref0)
-    k = carry.k - 1
-    forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
-    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
-    F = lambda y: st.derivative(c, carry.y.from_rows(y), theta, ref0, forces, carry.modes, carry.z)[0].rows()
+    carry, F = _rhs_at_start(st, chunk, rows)
     Y = carry.y.rows()
     for j in (0, 2, Y.shape[0] - 1):
         col = jax.jit(lambda e: jax.jvp(F, (Y,), (e,))[1])(jnp.zeros_like(Y).at[j].set(1.0))
@@ -158,18 +166,11 @@ def test_jacobian_is_the_derivative_of_the_right_hand_side():
     params = stack([p.params, p.params.replace(gains=p.params.gains * 3)])
     st = eng.stepper(p.settings.dt)
     from fjtune.sim.simulate import _reference_rows
-    from fjtune.sim.step import batch_last
 
     rows, idx = _reference_rows(params)
     J = np.asarray(forward.start_jacobians(st, params, rows, idx, np.zeros(0)))[0]
-    c = st.constants(batch_last(params), True)
-    ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
-    carry = st.init(c, ref0)
-    k = carry.k - 1
-    forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
-    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
-    at = lambda y: carry.y.from_rows(jnp.asarray(y))  # the state from its stacked rows (S, B)
-    F = lambda y: np.asarray(st.derivative(c, at(y), theta, ref0, forces, carry.modes, carry.z)[0].rows())
+    carry, rhs = _rhs_at_start(st, params, rows)
+    F = lambda y: np.asarray(rhs(y))
     y0 = np.asarray(carry.y.rows())
     eps = 1e-6
     for j in range(y0.shape[0]):
