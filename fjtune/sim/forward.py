@@ -1,9 +1,10 @@
 """The compiled forward program: t = 0, the chunked RK4 scan, the measures, and optionally the
 trajectory and the closed loop's Jacobian at a few points along the run.
 
-One jitted function per (structure, settings, layout): the plant, the controller, the
-settings and the layout flags are static; every number of every member is data, so new gains,
-delays, scales, initial states or references never recompile.
+One jitted function per (structure, step settings, layout): the plant, the controller, the
+step settings and the layout flags are static; every number of every member is data, so new
+gains, delays, scales, initial states or references never recompile, and neither do the run's
+length, measuring window and threshold (the stepper's span).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""What one closed-loop run is: per-member numbers (dynamic) and batch-wide settings (static)."""
+"""What one closed-loop run is: per-member numbers (dynamic), batch-wide settings, and what of
+those the compiled step depends on (:class:`StepSettings`, static) or reads as data (:class:`Span`)."""
 
 from __future__ import annotations
 
@@ -35,7 +36,9 @@ class SimParams:
 
 @dataclasses.dataclass(frozen=True)
 class SimSettings:
-    """Batch-wide, static: changing these recompiles; nothing else does."""
+    """Batch-wide settings. dt, tau_max (the buffer's capacity), switching and, for a saved
+    trajectory, save_every and t_end recompile (:meth:`program`, the output's shape); t_end,
+    settle and divergence_threshold are otherwise data (:meth:`span`)."""
 
     dt: float = 1e-3
     t_end: float = 20.0
