@@ -81,7 +81,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     ``plant.theta0`` are read), ``ref_idx``: each member's row (None: one row for all).
     ``shared_delays``: every member's delay windows have the same offsets (one slice per read).
     ``save_stride``: record the trajectory every this many steps (0: no trajectory), at
-    ``save_points`` points (``n_steps // save_stride + 1``: static, it is the output's shape).
+    ``save_points`` points (``SimSettings.save_points``: static, it is the output's shape).
     ``jac_points``: Jacobians along the run (:func:`sample_chunks`).
 
     Returns (metrics: name -> (B,), trajectory: name -> (B, T, k) or None, Jacobians

@@ -64,6 +64,11 @@ class SimSettings:
         return _ratio("sim.save_every", self.save_every, self.dt)
 
     @property
+    def save_points(self) -> int:
+        """Points of a saved trajectory: t = 0 and every save_every after it (the output's shape)."""
+        return self.n_steps // self.save_stride + 1
+
+    @property
     def settle_time(self) -> float:
         return self.t_end / 2 if self.settle is None else self.settle
 

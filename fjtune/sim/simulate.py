@@ -60,7 +60,7 @@ def member_bytes(robot: Robot, settings: SimSettings, save: bool) -> int:
     """Rough peak memory of one member: the ring buffer (and its update), scan temporaries and
     the trajectory."""
     buf = 2 * settings.buffer_len * 6 * robot.n * _BYTES
-    traj = (settings.n_steps // settings.save_stride + 1) * (7 * robot.n) * _BYTES if save else 0
+    traj = settings.save_points * (7 * robot.n) * _BYTES if save else 0
     return buf + 2 * traj + 4096
 
 
@@ -143,7 +143,6 @@ class Engine:
         release_programs_if_crowded()  # before this run compiles: a long job's programs pile up
         st, s = self.stepper(dt), self.at(dt)
         stride = s.save_stride if save else 0
-        points = s.n_steps // stride + 1 if save else 0
         order, chunks = self._chunks(params, s, save)
         if self.progress and len(chunks) > 1:
             from tqdm.auto import tqdm
@@ -156,7 +155,7 @@ class Engine:
             if idx is not None:
                 idx = shard.place(idx)[0]
             launched.append((m, _run(st, placed, rows, idx, shared_delays=shared, save_stride=stride,
-                                     save_points=points, jac_points=jac_points)))
+                                     save_points=s.save_points if save else 0, jac_points=jac_points)))
         pieces = []
         for m, out in launched:
             met, traj, jac = shard.fetch(out)

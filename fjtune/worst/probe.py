@@ -57,7 +57,7 @@ class Values:
 
 def in_window(settings: SimSettings) -> Float[np.ndarray, " T"]:
     """1 at the saved points inside the settle window [t_s, t_end], as the engine counts them."""
-    t = np.arange(settings.n_steps // settings.save_stride + 1) * settings.save_every
+    t = np.arange(settings.save_points) * settings.save_every
     return (t >= settings.settle_time - 1e-9 * settings.dt).astype(float)
 
 
@@ -118,7 +118,7 @@ class Probe:
         if idx is not None:
             idx = shard.place(idx)[0]
         stepper = self._engine.stepper(self.settings.dt)
-        points = len(self._window) if stride else 0
+        points = self.settings.save_points if stride else 0
         out = shard.fetch(_jvp_run(stepper, self.box, self.measure, self.power, stride, points, shared, self.base, rows, idx,
                                    jnp.asarray(self._window, dtype), zp, tp))
         (smooth, true, status), dsmooth = out
