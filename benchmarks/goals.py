@@ -1,6 +1,6 @@
 """Tuning against real actuators (issue 11's targets), measured from the command line.
 
-    python benchmarks/goals.py [--factor 1.5] [--front 5] [--front-steps 40] [--parts goal front tpe] [--seed 0]
+    python benchmarks/goals.py [--factor 1.5] [--front 5] [--front-steps 40] [--parts goal front tpe reach] [--seed 0]
 
 1. The hard goal: the paper gains' held-out mean peak torque P (two_link, the tuner's 64
    held-out draws), then ``python -m fjtune tune +experiment=two_link
@@ -16,6 +16,13 @@
    (``hydra/sweeper=fjtune_optuna tune.mode=evaluate tune.peak_torque_max=<limit>``), at the
    goal run's budget in forward runs (its evaluations x (1 + free gains), read from
    results/tune/two_link_goal/tune.json), its best trial checked on the same held-out draws.
+
+5. (``--parts reach``) Whether the limit allows 3x at all, asked without the tuner: --reach
+   designs drawn log-normally around the goal run's tuned design (half at a spread of 0.3, half
+   at 0.8 in log-gain units), each judged directly on the first --reach-draws held-out draws
+   with no margin (an oracle the tuner does not have: it sees the draws it is judged on). The
+   best mean RMS error among the designs within the limit on every one of those draws, and at
+   1.1x and 1.25x the limit, then checked on all the held-out draws. Evidence, not a proof.
 
 Both runs are kept in results/tune/ (two_link_goal/, two_link_front/): ``python -m fjtune
 report`` draws the front from two_link_front/front.json.
@@ -67,13 +74,70 @@ def _heldout(overrides: list[str], gains: dict) -> dict:
     return got
 
 
+def _reach(a, limit: float, base: dict) -> dict:
+    """Part 5: the best held-out error among designs near the tuned one that meet the limit on
+    the very draws they are judged on (see the module's docstring)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import fjtune
+    from fjtune.sim.problem import GAIN_NAMES, with_gains
+    from fjtune.tune.evaluation import training_and_heldout
+
+    rec = json.loads((REPO / "results" / "tune" / "two_link_goal" / "tune.json").read_text())
+    center = np.log([rec["tuned"]["gains"][k] for k in GAIN_NAMES])
+    rng = np.random.default_rng(a.seed)
+    spread = np.repeat([0.3, 0.8], [a.reach // 2, a.reach - a.reach // 2])[:, None]
+    designs = np.exp(np.vstack([center, center + spread * rng.standard_normal((a.reach, 6))]))
+    problem = fjtune.load("two_link")
+    _, held = training_and_heldout(problem.config, problem.params)
+    D = a.reach_draws
+    sub = jax.tree.map(lambda x: x[:D], held)
+    batch = jax.tree.map(lambda *x: jnp.concatenate(x), *[with_gains(sub, g) for g in designs])
+    t0 = time.perf_counter()
+    m = fjtune.simulate(problem, batch).metrics
+    wall = time.perf_counter() - t0
+    shape = (len(designs), D)
+    ok = fjtune.Status.is_ok(np.asarray(m["status"]).reshape(shape)).all(axis=1)
+    err = np.where(ok, np.asarray(m["rms_error"]).reshape(shape).mean(axis=1), np.inf)
+    peak = np.where(ok, np.asarray(m["peak_torque"]).reshape(shape).max(axis=1), np.inf)
+    ratio = base["rms_error"] / err
+    print(f"\nreach: {len(designs)} designs around the tuned one (spread 0.3 and 0.8 in log gain), each on "
+          f"{D} held-out draws, in {wall:.0f} s; the tuned design on them: {ratio[0]:.3f}x, worst peak {peak[0]:.4g} Nm")
+    found = {}
+    for f in (1.0, 1.1, 1.25):
+        inside = np.flatnonzero(peak <= f * limit)
+        if not len(inside):
+            print(f"  peak <= {f:g} x the limit ({f * limit:.4g} Nm): no design")
+            continue
+        b = inside[np.argmin(err[inside])]
+        found[f] = b
+        print(f"  peak <= {f:g} x the limit ({f * limit:.4g} Nm): {len(inside)} designs, the best {ratio[b]:.3f}x lower "
+              f"error (worst peak {peak[b]:.4g} Nm){' = the tuned design' if b == 0 else ''}: "
+              + " ".join(f"{k}={v:.4g}" for k, v in zip(GAIN_NAMES, designs[b])))
+    best = found.get(1.0)
+    checked = None
+    if best is not None:
+        checked = _heldout([], {"best": designs[best]})["best"]
+        print(f"  the best within the limit on all {problem.config.tune.heldout_seeds} held-out draws: "
+              f"{base['rms_error'] / checked['rms_error']:.3f}x (target >= 3x), worst peak "
+              f"{checked['peak_torque_worst']:.4g} Nm")
+    return {"designs": len(designs), "draws": D, "wall_s": wall, "tuned_ratio": float(ratio[0]),
+            "best": {str(f): {"ratio": float(ratio[b]), "peak": float(peak[b]), "gains": designs[b].tolist()}
+                     for f, b in found.items()},
+            "best_heldout": checked}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--factor", type=float, default=1.5, help="the limit, x the paper gains' held-out mean peak")
     ap.add_argument("--front", type=int, default=5)
     ap.add_argument("--front-steps", type=int, default=None, help="tune.front_steps (default: tune.steps)")
-    ap.add_argument("--parts", nargs="*", default=["goal", "front", "tpe"], choices=["goal", "front", "tpe"])
-    ap.add_argument("--seed", type=int, default=0, help="the TPE sampler's seed")
+    ap.add_argument("--parts", nargs="*", default=["goal", "front", "tpe"], choices=["goal", "front", "tpe", "reach"])
+    ap.add_argument("--seed", type=int, default=0, help="the TPE sampler's seed (and the reach part's draws)")
+    ap.add_argument("--reach", type=int, default=400, help="designs drawn by the reach part")
+    ap.add_argument("--reach-draws", type=int, default=16, help="held-out draws each reach design is judged on")
     ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "goals.json")
     a = ap.parse_args()
 
@@ -159,6 +223,8 @@ def main() -> None:
               f"({'within' if got['peak_torque_worst'] <= limit else 'OVER'} the limit)"
               + (f"; the tuner's design: {tuned['rms_error']:.4g} rad ({base['rms_error'] / tuned['rms_error']:.2f}x), "
                  f"worst peak {tuned['peak_torque_worst']:.4g} Nm" if tuned else ""))
+    if "reach" in a.parts:
+        out["reach"] = _reach(a, limit, base)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1, default=float))
 

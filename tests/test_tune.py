@@ -396,7 +396,7 @@ def test_cli_front_holds_each_limit_beside_random_search_and_the_report_draws_it
     main(["tune", *SHORT, "tune.front=2", "tune.front_steps=2", "tune.random_search=true", f"tune.train_seeds={TRAIN}",
           "tune.heldout_seeds=4", f"hydra.run.dir={out}"])
     data = json.loads((out / "front.json").read_text())
-    assert len(data["front"]) == 2 and data["limits"][0] > data["limits"][1]  # loosest first
+    assert len(data["front"]) == 2 and data["limits"][0] < data["limits"][1]  # tightest first
     for p in data["front"]:
         assert (p["peak_torque_worst"] <= p["peak_torque_max"]) if p["gains"] else p["no_design"]
     steps = sum(p["evaluations"] for p in data["front"])
@@ -411,20 +411,50 @@ def test_cli_front_holds_each_limit_beside_random_search_and_the_report_draws_it
     assert "Not in this report" in "\n".join(readme._front(curated.front_section(tmp_path / "none", tmp_path)))
 
 
-def test_held_out_order_takes_the_cheapest_then_the_roomiest_candidates():
+def test_a_fallback_from_the_cheapest_design_is_said_with_the_goal_it_missed_and_by_how_much(capsys):
+    """When the cheapest training-feasible design misses a hard goal on the held-out draws, one
+    line on stderr names the goal, the miss (relative to the limit), the design reported
+    instead and the keys that would let the descent see the worst draws; none when it meets it."""
+    from types import SimpleNamespace
+
+    from fjtune.tune.goals import Goals
+    from fjtune.verbs.tune import _warn_fallback
+
+    t = SimpleNamespace(train_seeds=8, goal_margin=0.1)
+    goals = Goals(peak_torque_max=80.0)
+    heldout = {"candidate_9": {"peak_torque_worst": 82.0, "rms_torque_worst": 30.0, "rms_error": 0.0068},
+               "candidate_2": {"peak_torque_worst": 60.0, "rms_torque_worst": 30.0, "rms_error": 0.0160}}
+    _warn_fallback(t, goals, heldout, "candidate_9", "candidate_2")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fjtune: warning:")
+    assert "tune.peak_torque_max by +2.5 %" in err[0]  # 82 / 80 - 1
+    assert "reporting candidate_2 (held-out RMS error 0.016 against 0.0068)" in err[0]
+    assert "tune.train_seeds=8" in err[0] and "tune.goal_margin=0.1" in err[0]
+    _warn_fallback(t, goals, heldout, "candidate_9", None)
+    assert "no candidate meets it" in capsys.readouterr().err
+
+
+def test_held_out_order_takes_the_cheapest_then_a_ladder_of_roomier_candidates():
     """Under a hard goal the held-out check gets the lowest-cost training-feasible iterates and,
-    as the fallback, those with the most slack in their tightest goal; without one, the cheapest."""
-    from fjtune.tune import TuneResult
+    as fallbacks, the cheapest one at least 1 %, then 3 %, then 10 % inside its tightest goal on
+    the training draws (as many as fit before the last), then the roomiest; without a goal, the
+    cheapest."""
+    from fjtune.tune import FALLBACK_RUNGS, TuneResult
     from fjtune.tune.goals import Goals
 
-    g = [-0.01, -0.30, -0.02, -0.20, -0.05]  # g_peak_torque_max of evaluations 0..4 (all feasible)
-    cost = [0.5, 0.9, 0.4, 0.8, 0.6]
+    assert FALLBACK_RUNGS == (0.01, 0.03, 0.10)  # the ladder below is written for them
+    g = [-0.001, -0.30, -0.002, -0.20, -0.005, -0.02, -0.012, -0.04, -0.11]  # g_peak_torque_max, all feasible
+    cost = [0.5, 0.99, 0.4, 0.9, 0.45, 0.6, 0.55, 0.7, 0.8]
     history = [{"cost": c, "g_peak_torque_max": v, "feasible": True} for c, v in zip(cost, g)]
-    candidates = sorted(range(5), key=lambda i: cost[i])  # 2, 0, 4, 3, 1
+    candidates = sorted(range(9), key=lambda i: cost[i])  # 2, 4, 0, 6, 5, 7, 8, 3, 1
     res = TuneResult(gains=None, start=None, space=None, objective=None, descent=None, goals=Goals(peak_torque_max=50.0),
                      history=history, candidates=candidates)
-    assert res.held_out_order(4) == [2, 0, 1, 3]  # two cheapest, then the two roomiest left
+    # four cheapest; then 5 (the cheapest left with g <= -0.01), 7 (g <= -0.03), 8 (g <= -0.10)
+    # and 1 (the roomiest left); the roomiest-only rule of the first version gave [2, 4, 0, 6, 1, 3, 8, 7]
+    assert res.held_out_order(8) == [2, 4, 0, 6, 5, 7, 8, 1]
+    assert res.held_out_order(6) == [2, 4, 0, 6, 7, 1]
+    assert res.held_out_order(3) == [2, 4, 1]
     assert res.held_out_order(1) == [2]
     plain = TuneResult(gains=None, start=None, space=None, objective=None, descent=None, goals=Goals(),
                        history=history, candidates=candidates)
-    assert plain.held_out_order(3) == [2, 0, 4]
+    assert plain.held_out_order(3) == [2, 4, 0]

@@ -296,7 +296,7 @@ class TuneConfig:
     goal_method: str = "projection"
     al_rho: float = 10.0  # the augmented Lagrangian's initial penalty weight
     al_every: int = 10  # evaluations between multiplier updates
-    heldout_candidates: int = 5  # best training-feasible designs checked on the held-out draws
+    heldout_candidates: int = 8  # training-feasible designs checked on the held-out draws: half the cheapest, half fallbacks
     # -- the trade-off front: front=N tunings over peak-torque limits from front_min to front_max
     # times the start's held-out peak torque (geometric), each warm-started from the last
     front: int = 0

@@ -32,6 +32,13 @@ from .space import Space, space_from
 from .training import Trainer
 
 
+# The held-out fallbacks' slack (-g in the tightest goal: relative to the limit less the margin).
+# Designs on a limit miss it on fresh draws by a few per cent at most: on two_link at 87 Nm the
+# cheapest missed by 2.5 % (8 training draws) and by 0.03 % (16); iterates that bounce on the
+# limit leave designs at every small slack, so the first rungs are fine.
+FALLBACK_RUNGS = (0.01, 0.03, 0.10)
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneResult:
     gains: Float[np.ndarray, "6"] | None  # the tuned gains, k1 k2 k01 k3 k4 k02 (None: no iterate met the goals)
@@ -45,16 +52,22 @@ class TuneResult:
     adversary: list = dataclasses.field(default_factory=list)  # the worst-case rounds (tune.adversary)
 
     def held_out_order(self, k: int) -> list:
-        """The candidates to check on the held-out draws, at most ``k``: the lowest-cost ones
-        first, then (when a goal is imposed) the roomiest, with the most slack in their tightest
-        goal on the training draws. Descending along a limit leaves the cheapest ones on its
-        edge, where a fresh draw's torque may go over it; the roomy ones are the fallback."""
+        """The candidates to check on the held-out draws, at most ``k``: the ceil(k/2) lowest-cost
+        ones, then (when a goal is imposed) fallbacks: the cheapest candidate at least 1 %, 3 %
+        and 10 % inside its tightest goal on the training draws (``FALLBACK_RUNGS``, as many
+        as fit before the last) and last the roomiest. Descending along a limit leaves the
+        cheapest ones on its edge, where a fresh draw's torque may go over it; the rungs are the
+        nearest designs with room for that, so that a miss by a few per cent costs a few per
+        cent of the objective, not a fall back to an early iterate."""
         if not self.goals.any or k <= 1:
             return self.candidates[:k]
-        cheap = self.candidates[: k - k // 2]
+        chosen = self.candidates[: k - k // 2]
         slack = lambda i: max((v for name, v in self.history[i].items() if name.startswith("g_")), default=0.0)
-        roomy = [i for i in sorted(self.candidates, key=slack) if i not in cheap][: k // 2]
-        return cheap + roomy
+        for rung in FALLBACK_RUNGS[: k // 2 - 1]:
+            inside = [i for i in self.candidates if slack(i) <= -rung and i not in chosen]
+            chosen += inside[:1]
+        roomy = [i for i in sorted(self.candidates, key=slack) if i not in chosen]
+        return chosen + roomy[: k - len(chosen)]
 
     def gains_at(self, i: int) -> Float[np.ndarray, "6"]:
         """The gains of evaluation ``i`` (inside the box exactly: exp(log(bound)) may miss it by an ulp)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -163,10 +164,25 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
                                        step=step or step_control_from(cfg, verify_default=True),
                                        memory_budget_mb=cfg.sim.memory_budget_mb, progress=cfg.sim.progress)
     met = [label for label in labels if label != "initial" and all(goals_met(res.goals, heldout[label]).values())]
-    # The lowest training cost among those that meet them (held_out_order: cheapest, then roomiest).
+    # The lowest training cost among those that meet them (held_out_order: cheapest, then the fallbacks).
     chosen = min(met, key=lambda label: res.history[evaluation[label]]["cost"]) if met else None
+    cheapest = next(iter(evaluation), None)
+    if cheapest is not None and cheapest not in met:
+        _warn_fallback(t, res.goals, heldout, cheapest, chosen)
     theorem = theorem_beside(cfg, labels)
     return res, _record(res, heldout, theorem, chosen, labels, res.goals), runs, time, chosen
+
+
+def _warn_fallback(t, goals, heldout: dict, cheapest: str, chosen: str | None) -> None:
+    """One line when the cheapest training-feasible design misses a goal on the held-out draws:
+    the training draws' worst understated the held-out worst, and what is reported instead."""
+    missed = {k: v for k, v in shortfall(goals, heldout[cheapest]).items() if v > 0}
+    what = ", ".join(f"tune.{k} by {100 * v:+.2g} %" for k, v in missed.items())
+    instead = (f"reporting {chosen} (held-out RMS error {heldout[chosen]['rms_error']:.4g} against "
+               f"{heldout[cheapest]['rms_error']:.4g})" if chosen else "no candidate meets it")
+    print(f"fjtune: warning: the cheapest training-feasible design misses {what} on the held-out draws; {instead}; "
+          f"more training draws (tune.train_seeds={t.train_seeds}) or a larger tune.goal_margin={t.goal_margin:g} "
+          f"let the descent see the worst draws", file=sys.stderr, flush=True)
 
 
 def main(cfg: Config, outdir: Path) -> dict | float:
@@ -249,32 +265,30 @@ def evaluate_main(cfg: Config, problem, outdir: Path) -> float:
 
 
 def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
-    """``tune.front=N``: N tunings over peak-torque limits, loosest first, each warm-started from
-    the last design where that meets the next limit (else from the lower-peak of it and the start); the front (held-out RMS error against worst peak torque) with the start's
-    gains and the random-search baseline on the same axes."""
+    """``tune.front=N``: N tunings over peak-torque limits, tightest first, each warm-started from
+    the last design found (it meets a tighter limit on the held-out draws, so it starts inside
+    this one and the descent can only add to it); the front (held-out RMS error against worst
+    peak torque) with the start's gains and the random-search baseline on the same axes."""
     t = cfg.tune
     started = time.perf_counter()
     step = step_control_from(cfg, verify_default=True)
     start_held, _, _ = heldout_runs(problem.robot, problem.controller, problem.settings, problem.params, held,
                                     {"initial": gains_of(cfg)}, step=step, memory_budget_mb=cfg.sim.memory_budget_mb)
     p0 = start_held["initial"]["peak_torque_worst"]
-    limits = np.geomspace(t.front_max * p0, t.front_min * p0, t.front)
+    limits = np.geomspace(t.front_min * p0, t.front_max * p0, t.front)
     steps = t.front_steps or t.steps
     points, evaluations = [], 0
-    # Warm starts: the last design while it meets the next limit on the held-out draws, else
-    # whichever of it and the start has the lower worst peak (a start far over a limit costs
-    # the descent its budget in getting back under it).
-    start, start_peak = None, p0
+    # Loosest first, warm-started from the last design, each start was over the next limit and
+    # the descent spent its budget getting back under it, or restarted from the paper gains: on
+    # two_link the front was not monotone (106 Nm: 0.00787 rad, 77 Nm: 0.00766).
+    start = None
     t0 = time.perf_counter()
-    for i, limit in enumerate(limits):
+    for limit in limits:
         res, rec, _, _, chosen = tuned_design(cfg, problem, train, held, start=start, step=step,
                                               goals_override={"peak_torque_max": float(limit), "steps": steps})
         evaluations += len(res.history)
         if chosen:
             start = np.array([rec["tuned"]["gains"][g] for g in GAIN_NAMES])
-            start_peak = rec["tuned"]["heldout"]["peak_torque_worst"]
-        if start is not None and start_peak > limits[min(i + 1, len(limits) - 1)] and start_peak > p0:
-            start, start_peak = None, p0
         points.append({"peak_torque_max": float(limit), **({"gains": rec["tuned"]["gains"], **{
             k: rec["tuned"]["heldout"][k] for k in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
             if chosen else {"gains": None, "no_design": rec["no_design"]}), "evaluations": len(res.history)})

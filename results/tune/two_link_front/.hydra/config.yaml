@@ -180,7 +180,7 @@ tune:
   goal_method: projection
   al_rho: 10.0
   al_every: 10
-  heldout_candidates: 5
+  heldout_candidates: 8
   front: 5
   front_min: 1.1
   front_max: 4.0

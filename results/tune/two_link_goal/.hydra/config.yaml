@@ -173,14 +173,14 @@ tune:
   min_delta: 0.001
   gradient: sensitivity
   chunk_size: null
-  peak_torque_max: 69.62076266168373
+  peak_torque_max: 69.62076266168374
   rms_torque_max: null
   failure_rate_max: null
   goal_margin: 0.1
   goal_method: projection
   al_rho: 10.0
   al_every: 10
-  heldout_candidates: 5
+  heldout_candidates: 8
   front: 0
   front_min: 1.1
   front_max: 4.0

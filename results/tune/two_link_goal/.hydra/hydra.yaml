@@ -118,12 +118,12 @@ hydra:
     - hydra.mode=RUN
     task:
     - +experiment=two_link
-    - tune.peak_torque_max=69.62076266168373
+    - tune.peak_torque_max=69.62076266168374
     - sim.progress=false
   job:
     name: tune
     chdir: false
-    override_dirname: +experiment=two_link,sim.progress=false,tune.peak_torque_max=69.62076266168373
+    override_dirname: +experiment=two_link,sim.progress=false,tune.peak_torque_max=69.62076266168374
     id: ???
     num: ???
     config_name: config

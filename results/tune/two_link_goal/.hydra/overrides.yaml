@@ -1,3 +1,3 @@
 - +experiment=two_link
-- tune.peak_torque_max=69.62076266168373
+- tune.peak_torque_max=69.62076266168374
 - sim.progress=false
