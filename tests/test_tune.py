@@ -397,6 +397,10 @@ def test_cli_front_holds_each_limit_beside_random_search_and_the_report_draws_it
           "tune.heldout_seeds=4", f"hydra.run.dir={out}"])
     data = json.loads((out / "front.json").read_text())
     assert len(data["front"]) == 2 and data["limits"][0] < data["limits"][1]  # tightest first
+    first, second = data["front"]
+    assert first["started_from"] == data["start"]["gains"]
+    # the looser limit's descent starts from the tighter one's design, which already meets it
+    assert second["started_from"] == (first["gains"] or data["start"]["gains"])
     for p in data["front"]:
         assert (p["peak_torque_worst"] <= p["peak_torque_max"]) if p["gains"] else p["no_design"]
     steps = sum(p["evaluations"] for p in data["front"])

@@ -278,18 +278,19 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
     limits = np.geomspace(t.front_min * p0, t.front_max * p0, t.front)
     steps = t.front_steps or t.steps
     points, evaluations = [], 0
-    # Loosest first, warm-started from the last design, each start was over the next limit and
-    # the descent spent its budget getting back under it, or restarted from the paper gains: on
-    # two_link the front was not monotone (106 Nm: 0.00787 rad, 77 Nm: 0.00766).
+    # Tightest first: the last design meets this looser limit, so each descent starts inside it.
+    # Loosest first, each warm start was over the next limit (or replaced by the start's gains),
+    # and on two_link the front was not monotone (106 Nm: 0.00787 rad, 77 Nm: 0.00766).
     start = None
     t0 = time.perf_counter()
     for limit in limits:
         res, rec, _, _, chosen = tuned_design(cfg, problem, train, held, start=start, step=step,
                                               goals_override={"peak_torque_max": float(limit), "steps": steps})
         evaluations += len(res.history)
+        started_from = dict(zip(GAIN_NAMES, map(float, res.start)))
         if chosen:
             start = np.array([rec["tuned"]["gains"][g] for g in GAIN_NAMES])
-        points.append({"peak_torque_max": float(limit), **({"gains": rec["tuned"]["gains"], **{
+        points.append({"peak_torque_max": float(limit), "started_from": started_from, **({"gains": rec["tuned"]["gains"], **{
             k: rec["tuned"]["heldout"][k] for k in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
             if chosen else {"gains": None, "no_design": rec["no_design"]}), "evaluations": len(res.history)})
     out = {"experiment": cfg.name, "start": {"gains": dict(zip(GAIN_NAMES, map(float, gains_of(cfg)))),
@@ -313,7 +314,7 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
               **{m: held_rs[k][m] for m in ("rms_error", "peak_torque_worst", "rms_torque", "failure_rate")}}
              if k in chosen else {"gains": None})} for k, L in zip(picks, limits)]}
         out["seconds"]["random_search"] = time.perf_counter() - t0
-    rows = [{"design": "tuned", **{k: v for k, v in p.items() if k != "gains"}} for p in points]
+    rows = [{"design": "tuned", **{k: v for k, v in p.items() if k not in ("gains", "started_from")}} for p in points]
     rows += [{"design": "random", **{k: v for k, v in p.items() if k != "gains"}} for p in out.get("random_search", {}).get("points", [])]
     write_json(outdir / "front.json", out)
     write_text(outdir / "front.csv", csv_text(rows))
