@@ -34,7 +34,7 @@ from .training import Trainer
 
 # The held-out fallbacks' slack (-g in the tightest goal: relative to the limit less the margin).
 # Designs on a limit miss it on fresh draws by a few per cent at most: on two_link at 87 Nm the
-# cheapest missed by 2.5 % (8 training draws) and by 0.03 % (16); iterates that bounce on the
+# cheapest missed by 2.5 % (8 training draws) and by 0.05 % (16); iterates that bounce on the
 # limit leave designs at every small slack, so the first rungs are fine.
 FALLBACK_RUNGS = (0.01, 0.03, 0.10)
 

@@ -177,7 +177,7 @@ def _warn_fallback(t, goals, heldout: dict, cheapest: str, chosen: str | None) -
     """One line when the cheapest training-feasible design misses a goal on the held-out draws:
     the training draws' worst understated the held-out worst, and what is reported instead."""
     missed = {k: v for k, v in shortfall(goals, heldout[cheapest]).items() if v > 0}
-    what = ", ".join(f"tune.{k} by {100 * v:+.2g} %" for k, v in missed.items())
+    what = ", ".join(f"tune.{k} by {100 * v:+.3g} %" for k, v in missed.items())
     instead = (f"reporting {chosen} (held-out RMS error {heldout[chosen]['rms_error']:.4g} against "
                f"{heldout[cheapest]['rms_error']:.4g})" if chosen else "no candidate meets it")
     print(f"fjtune: warning: the cheapest training-feasible design misses {what} on the held-out draws; {instead}; "
@@ -266,9 +266,9 @@ def evaluate_main(cfg: Config, problem, outdir: Path) -> float:
 
 def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
     """``tune.front=N``: N tunings over peak-torque limits, tightest first, each warm-started from
-    the last design found (it meets a tighter limit on the held-out draws, so it starts inside
-    this one and the descent can only add to it); the front (held-out RMS error against worst
-    peak torque) with the start's gains and the random-search baseline on the same axes."""
+    the last design found (it meets a tighter limit on the held-out draws, so its descent starts
+    inside this one); the front (held-out RMS error against worst peak torque) with the start's
+    gains and the random-search baseline on the same axes."""
     t = cfg.tune
     started = time.perf_counter()
     step = step_control_from(cfg, verify_default=True)
