@@ -78,11 +78,10 @@ def _reach(a, limit: float, base: dict) -> dict:
     """Part 5: the best held-out error among designs near the tuned one that meet the limit on
     the very draws they are judged on (see the module's docstring)."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     import fjtune
-    from fjtune.sim.problem import GAIN_NAMES, with_gains
+    from fjtune.sim.problem import GAIN_NAMES, with_each_gains
     from fjtune.tune.evaluation import training_and_heldout
 
     rec = json.loads((REPO / "results" / "tune" / "two_link_goal" / "tune.json").read_text())
@@ -93,8 +92,7 @@ def _reach(a, limit: float, base: dict) -> dict:
     problem = fjtune.load("two_link")
     _, held = training_and_heldout(problem.config, problem.params)
     D = a.reach_draws
-    sub = jax.tree.map(lambda x: x[:D], held)
-    batch = jax.tree.map(lambda *x: jnp.concatenate(x), *[with_gains(sub, g) for g in designs])
+    batch = with_each_gains(jax.tree.map(lambda x: x[:D], held), designs)
     t0 = time.perf_counter()
     m = fjtune.simulate(problem, batch).metrics
     wall = time.perf_counter() - t0

@@ -114,18 +114,11 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
 
 
 def _rhs_at_start(st, params, rows):
-    """(the carry at t = 0, y (S, B) -> dy/dt there with the delayed states and switching
-    signals held): what forward.jacobian differentiates."""
-    from fjtune.sim.step import batch_last
-
-    c = st.constants(batch_last(params), True)
-    ref0 = forward._select_rows(forward.reference_at_zero(st.loop, rows), True, None)
-    carry = st.init(c, ref0)
-    k = carry.k - 1
-    forces = st.delayed_forces(c, st.windows(c, carry.buf, k), k)[1]
-    theta = c.p.plant.theta0 + c.pert * carry.phase[0]
-    at = lambda y: carry.y.from_rows(jnp.asarray(y))  # the state from its stacked rows (S, B)
-    return carry, lambda y: st.derivative(c, at(y), theta, ref0, forces, carry.modes, carry.z)[0].rows()
+    """(y0 (S, B), y -> dy/dt at t = 0 with the delayed states and switching signals held):
+    what forward.jacobian differentiates."""
+    _, c, ref0, carry = forward.start(st, params, rows, None, True)
+    F, Y = forward.held_derivative(st, c, carry, ref0)
+    return Y, lambda y: F(jnp.asarray(y))
 
 
 def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices():
@@ -151,8 +144,7 @@ def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices()
     split = np.asarray(_start_jacobians(st, placed, prow, idx, times))
     np.testing.assert_array_equal(split, one)
     # each column against one jvp of the right-hand side along e_j, at t = 0
-    carry, F = _rhs_at_start(st, chunk, rows)
-    Y = carry.y.rows()
+    Y, F = _rhs_at_start(st, chunk, rows)
     for j in (0, 2, Y.shape[0] - 1):
         col = jax.jit(lambda e: jax.jvp(F, (Y,), (e,))[1])(jnp.zeros_like(Y).at[j].set(1.0))
         np.testing.assert_allclose(one[0][:, :, j], np.asarray(col).T, rtol=1e-13, atol=1e-12)
@@ -169,9 +161,9 @@ def test_jacobian_is_the_derivative_of_the_right_hand_side():
 
     rows, idx = _reference_rows(params)
     J = np.asarray(forward.start_jacobians(st, params, rows, idx, np.zeros(0)))[0]
-    carry, rhs = _rhs_at_start(st, params, rows)
+    Y, rhs = _rhs_at_start(st, params, rows)
     F = lambda y: np.asarray(rhs(y))
-    y0 = np.asarray(carry.y.rows())
+    y0 = np.asarray(Y)
     eps = 1e-6
     for j in range(y0.shape[0]):
         e = np.zeros_like(y0)

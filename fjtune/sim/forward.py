@@ -31,21 +31,36 @@ def _select_rows(tree, shared: bool, idx):
     return jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
-def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> jax.Array:
-    """d(dy/dt)/dy of every member at the carry's time, the delayed states and the switching
-    signals held: (S, S, B). Column j is the jvp along e_j for the whole batch (members are
-    independent columns). The S columns are a loop, not a vmap: XLA compiled the vmapped
-    columns differently for a batch on one device and one split over two, and some entries
-    came out 1 ulp apart (12-17, AMD EPYC); the loop's columns are the same on both, and cost
-    12 ms more per start at 256 members. ``ref``: the reference sample at that time;
-    ``theta``: theta there (default: from the carry's phases)."""
+def start(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, shared_delays: bool):
+    """(the batch batch-last, its constants, the reference at t = 0, the carry at t = 0): where
+    the forward run and the start's Jacobians begin."""
+    p = batch_last(params)
+    c = stepper.constants(p, shared_delays)
+    ref0 = _select_rows(reference_at_zero(stepper.loop, ref_rows), ref_idx is None, ref_idx)
+    return p, c, ref0, stepper.init(c, ref0)
+
+
+def held_derivative(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None):
+    """(F, Y): dy/dt at the carry's time as a function of the state's stacked rows (S, B), the
+    delayed states and the switching signals held, and the carry's own rows Y. ``ref``: the
+    reference sample at that time; ``theta``: theta there (default: from the carry's phases)."""
     if theta is None:
         theta = c.p.plant.theta0 + c.pert * carry.phase[0]
     k = carry.k - 1  # the end read of the last step is at time t
     forces = stepper.delayed_forces(c, stepper.windows(c, carry.buf, k), k)[1]
     y0 = carry.y
     F = lambda rows: stepper.derivative(c, y0.from_rows(rows), theta, ref, forces, carry.modes, carry.z)[0].rows()
-    Y = y0.rows()
+    return F, y0.rows()
+
+
+def jacobian(stepper: Stepper, c: Constants, carry: Carry, ref, theta=None) -> jax.Array:
+    """d(dy/dt)/dy of every member at the carry's time, the delayed states and the switching
+    signals held: (S, S, B). Column j is the jvp along e_j for the whole batch (members are
+    independent columns). The S columns are a loop, not a vmap: XLA compiled the vmapped
+    columns differently for a batch on one device and one split over two, and some entries
+    came out 1 ulp apart (12-17, AMD EPYC); the loop's columns are the same on both, and cost
+    12 ms more per start at 256 members. ``ref``, ``theta``: as :func:`held_derivative`'s."""
+    F, Y = held_derivative(stepper, c, carry, ref, theta)
     basis = jnp.broadcast_to(jnp.eye(Y.shape[0], dtype=Y.dtype)[:, :, None], (Y.shape[0],) + Y.shape)
     return jnp.moveaxis(lax.map(lambda e: jax.jvp(F, (Y,), (e,))[1], basis), 0, 1)
 
@@ -88,11 +103,8 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     (points, B, S, S) or None).
     """
     loop, h, n_steps = stepper.loop, stepper.settings.dt, stepper.span.n_steps
-    p = batch_last(params)
-    c = stepper.constants(p, shared_delays)
+    p, c, ref0, carry = start(stepper, params, ref_rows, ref_idx, shared_delays)
     shared = ref_idx is None
-    ref0 = _select_rows(reference_at_zero(loop, ref_rows), shared, ref_idx)
-    carry = stepper.init(c, ref0)
     B, S = p.x0.shape[-1], carry.y.rows().shape[0]
     save = save_stride > 0
     # Row k // stride of the records at each recorded step; the other steps write a spare last row.
@@ -146,11 +158,7 @@ def start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, re
     held at the ``times`` (points,) along the run (theta(t) moves the spectrum; the state's
     share is checked by the Jacobians :func:`run` takes along the actual run). (points + 1, B,
     S, S). The times and the stepper's span are data: a run's length never recompiles this."""
-    p = batch_last(params)
-    c = stepper.constants(p, True)
-    shared = ref_idx is None
-    ref0 = _select_rows(reference_at_zero(stepper.loop, ref_rows), shared, ref_idx)
-    carry = stepper.init(c, ref0)
+    p, c, ref0, carry = start(stepper, params, ref_rows, ref_idx, True)
     times = jnp.asarray(times, p.x0.dtype)
     thetas = jnp.concatenate([carry.phase[0][None], jax.vmap(lambda t: phases(p, t)[0])(times)])
     thetas = p.plant.theta0 + c.pert * thetas  # (points + 1, P, B): at t = 0 and along the run

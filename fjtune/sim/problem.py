@@ -160,6 +160,12 @@ def with_gains(params: SimParams, gains: Float[Array, "6"]) -> SimParams:
     return params.replace(gains=jnp.broadcast_to(jnp.asarray(gains, params.gains.dtype), params.gains.shape))
 
 
+def with_each_gains(params: SimParams, gains: Float[Array, "n 6"]) -> SimParams:
+    """The batch ``params`` (B members) once per gain set: n * B members, set by set (member
+    i * B + b is member b with ``gains[i]``), so a (n * B,) result reshapes to (n, B)."""
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *[with_gains(params, g) for g in gains])
+
+
 def batch_size(params: SimParams) -> int:
     return int(np.shape(params.gains)[0])
 

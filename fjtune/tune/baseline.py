@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from ..sim.problem import SimParams, SimSettings, StepControl, with_gains
+from ..sim.problem import SimParams, SimSettings, StepControl, with_each_gains
 from ..sim.simulate import simulate
 from ..sim.status import Status
 from . import objective
@@ -60,7 +59,7 @@ def random_search(robot, controller: str, settings: SimSettings, train: SimParam
     gains = np.tile(space.start, (n, 1))
     gains[1:, free] = np.exp(rng.uniform(lo, hi, (n - 1, len(free))))
     B = int(np.shape(train.gains)[0])
-    batch = jax.tree.map(lambda *a: jnp.concatenate(a), *[with_gains(train, g) for g in gains])
+    batch = with_each_gains(train, gains)
     m = simulate(robot, batch, controller=controller, settings=settings, step=step,
                  memory_budget_mb=memory_budget_mb, progress=progress).metrics
     shape = lambda a: np.asarray(a).reshape(n, B)

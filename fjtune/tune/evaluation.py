@@ -19,7 +19,7 @@ from ..config import Config, settings_from
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
-from ..sim.problem import SimParams, SimSettings, StepControl, broadcast, with_gains
+from ..sim.problem import SimParams, SimSettings, StepControl, broadcast, with_each_gains
 from ..sim.simulate import simulate
 from ..theory import CONDITION_NAMES, bounds_from_config, evaluate
 from ..theory.certificate import constants_of
@@ -59,8 +59,8 @@ def heldout_runs(robot: Robot, controller: str, settings: SimSettings, base: Sim
     fig_settings = dataclasses.replace(settings, save_every=stride * settings.dt)
     B = int(held.gains.shape[0])
     labels = list(gains)
-    batches = [with_gains(held, gains[k]) for k in labels] + [with_gains(broadcast(base, 1), gains[k]) for k in labels]
-    batch = jax.tree.map(lambda *a: jnp.concatenate(a), *batches)
+    sets = [gains[k] for k in labels]
+    batch = jax.tree.map(lambda *a: jnp.concatenate(a), with_each_gains(held, sets), with_each_gains(broadcast(base, 1), sets))
     res = simulate(robot, batch, controller=controller, settings=fig_settings, step=step, trajectories=True,
                    memory_budget_mb=memory_budget_mb, progress=progress)
     heldout, runs = {}, {}
