@@ -130,7 +130,7 @@ def main() -> None:
     for r in range(a.rounds):
         for job in jobs:
             out, secs = {}, {}
-            for side in ("rev", "tree"):
+            for side in (("rev", "tree") if r % 2 == 0 else ("tree", "rev")):  # who goes first, in turns
                 t0 = time.perf_counter()
                 out[side] = np.asarray(jax.block_until_ready(progs[job, side]()))
                 secs[side] = time.perf_counter() - t0

@@ -106,13 +106,13 @@ def _timed(compile_fn, run_fn) -> dict:
 
 
 def measure(kind: str, batch: int, t_end: float) -> dict:
-    """One of forward / sensitivity / jacfwd on the same batch, the engine's own
-    programs (one chunk, the members sharing their delays: the tuner's layout)."""
+    """One of forward / sensitivity / jacfwd on the same batch, the engine's own programs, laid
+    out as the tuner lays out a chunk (members sharing their delays, split over the devices)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from fjtune.sim import compiler, forward, tangent
+    from fjtune.sim import compiler, forward, shard, tangent
     from fjtune.sim.problem import with_gains
     from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
@@ -121,24 +121,25 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     params = jax.tree.map(lambda a: np.asarray(a, np.float64), with_gains(params, base.gains))
     stepper = Engine(robot, kind_, settings).stepper(settings.dt)
     rows, idx = _reference_rows(params)
+    params, rows = shard.place(params, rows)
+    idx = None if idx is None else shard.place(idx)[0]
     theta = jnp.log(jnp.asarray(base.gains))
     free = tuple(range(6))
     set_gains = log_gains_setter(free)
 
     # The engine's own compile options: an outer jit's options are the ones XLA sees.
     jit = compiler.top_level
+    args = (params, rows, idx, theta)
     if kind == "forward":
-        run = jit(lambda p: forward.run(stepper, p, rows, idx, shared_delays=True)[0])
-        r = _timed(lambda: run.lower(params).compile(), lambda c: c(params))
+        run = jit(lambda p, r, i, th: forward.run(stepper, p, r, i, shared_delays=True)[0])
     elif kind == "sensitivity":
-        run = jit(lambda th: tangent.run(stepper, params, rows, idx, th, shared_delays=True, param_fn=set_gains))
-        r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
+        run = jit(lambda p, r, i, th: tangent.run(stepper, p, r, i, th, shared_delays=True, param_fn=set_gains))
     elif kind == "jacfwd":
         jacfwd = GRADIENTS["jacfwd"].__wrapped__  # the function under the engine's own top-level jit
-        run = jit(lambda th: jacfwd(stepper, params, rows, idx, th, True, free))
-        r = _timed(lambda: run.lower(theta).compile(), lambda c: c(theta))
+        run = jit(lambda p, r, i, th: jacfwd(stepper, p, r, i, th, True, free))
     else:
         raise ValueError(kind)
+    r = _timed(lambda: run.lower(*args).compile(), lambda c: c(*args))
     return {"kind": kind, "batch": batch, "t_end": t_end, **r}
 
 

@@ -24,7 +24,7 @@ from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
 from fjtune.tune.sensitivity import sensitivity_fn
 
-from helpers import loop_copies
+from helpers import loop_copies, step_arithmetic
 
 SHORT = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false"]
 TRAIN = 4
@@ -94,6 +94,31 @@ def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     assert np.all(np.isfinite(second.d_rms_error)) and not np.array_equal(first.d_rms_error, second.d_rms_error)
 
 
+def _lowered(program: str):
+    """The gradient tests' batch, placed as fjtune.simulate and sensitivity_fn place it, lowered
+    for one of the three launches: the same programs, so their compilations come from the cache
+    (the step, not the run's length, is what takes the time)."""
+    import jax
+
+    from fjtune.sim import shard, simulate
+    from fjtune.sim.simulate import Engine, _reference_rows
+    from fjtune.tune import sensitivity
+
+    c, robot, kind, base, settings, train = setup()
+    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), with_gains(train, base.gains))
+    stepper = Engine(robot, kind, settings).stepper(settings.dt)
+    rows, idx = _reference_rows(params)
+    params, rows = shard.place(params, rows)
+    theta, free = jnp.log(jnp.asarray(base.gains)), tuple(range(6))
+    if program == "forward":
+        return simulate._run.lower(stepper, params, rows, idx, shared_delays=True, save_stride=0,
+                                   jac_points=StepControl().jac_points)
+    if program == "sensitivity":
+        return sensitivity._tangent_run.lower(stepper, params, rows, idx, theta, shared_delays=True,
+                                              param_fn=sensitivity.log_gains_setter(free))
+    return sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free)
+
+
 @pytest.mark.parametrize("program", ["forward", "sensitivity", "jacfwd"])
 def test_no_compiled_step_copies_the_delay_buffer(program):
     """The delay buffer (buffer_len x 6n x B, and its tangents) is written in place in every
@@ -103,31 +128,27 @@ def test_no_compiled_step_copies_the_delay_buffer(program):
     carries its windows from the step before."""
     import jax
 
-    from fjtune.sim import shard, simulate
-    from fjtune.sim.simulate import Engine, _reference_rows
-    from fjtune.tune import sensitivity
-
-    # The gradient tests' batch, placed as fjtune.simulate and sensitivity_fn place it: the same
-    # programs, so their compilations come from the cache (the step, not the run's length, is
-    # what takes the time).
-    c, robot, kind, base, settings, train = setup()
-    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), with_gains(train, base.gains))
-    stepper = Engine(robot, kind, settings).stepper(settings.dt)
-    rows, idx = _reference_rows(params)
-    params, rows = shard.place(params, rows)
-    theta, free = jnp.log(jnp.asarray(base.gains)), tuple(range(6))
-    lowered = {
-        "forward": lambda: simulate._run.lower(stepper, params, rows, idx, shared_delays=True, save_stride=0,
-                                               jac_points=StepControl().jac_points),
-        "sensitivity": lambda: sensitivity._tangent_run.lower(stepper, params, rows, idx, theta, shared_delays=True,
-                                                              param_fn=sensitivity.log_gains_setter(free)),
-        "jacfwd": lambda: sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free),
-    }[program]
-    hlo = lowered().compile().as_text()
+    settings = setup()[4]
+    hlo = _lowered(program).compile().as_text()
     local = TRAIN // jax.device_count()  # the compiled program is one device's share of the batch
     shape = rf"f64\[(?:\d+,)*{settings.buffer_len}(?:,\d+)+,{local}\]"  # the buffer or its tangents, any axis order
     assert re.search(shape, hlo) and "body=" in hlo, "no buffer of that shape, or no loop, in the program"
     assert not loop_copies(hlo, shape)
+
+
+def test_the_sensitivities_step_is_one_loop_that_does_not_repeat_its_arithmetic():
+    """The compiled sensitivities' step against the program it was given (12-17, two_link):
+    with every RK4 stage's tangents fused into the later stages' tangent kernels it did 2.15x
+    the adds, subtracts, multiplies and divides; with them computed once
+    (fjtune.fusion.tangents_computed_once) 1.53x, 1.75x is the bound. And no loop inside the
+    step: setting the free gains by a scatter made XLA:CPU loop over them there, every step
+    (step_arithmetic finds exactly one innermost loop)."""
+    import jax
+
+    lowered = _lowered("sensitivity")
+    given = step_arithmetic(lowered.as_text(dialect="hlo")) / TRAIN  # per member: the program given is the
+    compiled = step_arithmetic(lowered.compile().as_text()) / (TRAIN // jax.device_count())  # batch, the compiled one a device's share
+    assert given > 0 and compiled / given < 1.75
 
 
 # ---- the loop on a toy problem (no simulation) -------------------------------------------

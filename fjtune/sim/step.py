@@ -200,7 +200,11 @@ class Stepper:
 
         f_half, f_end = self.delayed_forces(c, wins, k)
         modes = carry.modes
-        F = lambda yy, tt, th, ref, frc: self.derivative(c, yy, th, ref, frc, self.stage_modes(modes, tt, yy), z)[0]
+        # Under the sensitivities each stage's tangents are kept as arrays (the primal's code is
+        # unchanged): fused into the later stages' tangent kernels, they were recomputed there.
+        one = fusion.runtime_one(t)
+        F = lambda yy, tt, th, ref, frc: fusion.tangents_computed_once(
+            self.derivative(c, yy, th, ref, frc, self.stage_modes(modes, tt, yy), z)[0], one)
         k1 = carry.f
         k2 = F(axpy(h / 2, k1, y), t + h / 2, th_half, ref_half, f_half)
         k3 = F(axpy(h / 2, k2, y), t + h / 2, th_half, ref_half, f_half)

@@ -26,7 +26,7 @@ from ..runtime import release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
 from ..sim.closed_loop import ClosedLoop
 from ..sim.problem import SimParams, SimSettings, batch_size, padded_chunks
-from ..sim.simulate import _delay_keys, _reference_rows
+from ..sim.simulate import CPU_TILE, _delay_keys, _reference_rows
 from ..sim.status import Status
 from ..sim.step import Stepper
 
@@ -53,11 +53,12 @@ def log_gains_setter(free: tuple[int, ...]) -> Callable:
     One function per ``free`` (cached): it is a static argument of the compiled sensitivities,
     and a new closure per call made every evaluation trace, lower and fetch its program again
     (8.6 s of a 16-member, 0.1 s evaluation on 12-16)."""
-    idx = jnp.asarray(free, jnp.int32)
-
     def set_gains(p: SimParams, theta):
-        g = p.gains
-        return p.replace(gains=g.at[idx].set(jnp.broadcast_to(jnp.exp(theta)[:, None], (len(free),) + g.shape[1:])))
+        # Row by row, not g.at[free].set(...): that is a scatter, which XLA:CPU's classic
+        # emitter turns into a loop of its own inside every step of the sensitivities.
+        g, e = p.gains, jnp.exp(theta)
+        rows = [jnp.broadcast_to(e[free.index(i)], g.shape[1:]) if i in free else g[i] for i in range(g.shape[0])]
+        return p.replace(gains=jnp.stack(rows))
 
     return set_gains
 
@@ -123,7 +124,12 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
     order = np.lexsort(keys.T[::-1])
     inverse = np.argsort(order)
     params = jax.tree.map(lambda a: a[order], params)
-    size = shard.round_to_devices(min(chunk_size, batch_size(params)))
+    size = min(chunk_size, batch_size(params))
+    if jax.default_backend() == "cpu":
+        # At most a tile per CPU device, as the forward run's chunks: on one core of this box
+        # (12-17) 256 members took 3.3x the time of 128 (2.5 s against 0.75 s, 1 s of two_link).
+        size = min(size, CPU_TILE * jax.device_count())
+    size = shard.round_to_devices(size)
     chunks = []
     for start, (m, c) in zip(range(0, batch_size(params), size), padded_chunks(params, size)):
         k = keys[order[start : start + m]]
