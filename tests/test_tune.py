@@ -77,6 +77,35 @@ def test_gradients_match_central_differences(gradient, measure_fd):
             assert np.max(np.abs(ad[:, j] - d[:, j])) <= 1e-4 * scale, (name, GAIN_NAMES[j], ad[:, j], d[:, j])
 
 
+def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_same_numbers(monkeypatch):
+    """Twice the gradient tests' batch with the CPU tile at half of it per device: two chunks of
+    the tests' own size (its compiled program), against the batch as one chunk; each member's
+    measures and derivatives are its own, whatever the chunking (the derivatives to rounding)."""
+    import jax
+
+    from fjtune.tune import sensitivity
+
+    c, robot, kind, base, settings, _ = setup()
+    batch = draw(base, c.montecarlo, c.seed, np.arange(2 * TRAIN))
+    make = lambda: sensitivity_fn(robot, kind, settings, batch, tuple(range(6)), 2 * TRAIN)
+    theta = np.log(np.asarray(base.gains))
+    calls = []
+    counted = lambda *a: calls.append(a[1].gains.shape[0]) or sensitivity._by_tangents(*a)
+    monkeypatch.setitem(sensitivity.GRADIENTS, "sensitivity", counted)
+    whole = make()(theta)
+    assert calls == [2 * TRAIN]
+    calls.clear()
+    monkeypatch.setattr(sensitivity, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
+    split = make()(theta)
+    assert calls == [TRAIN, TRAIN] and jax.default_backend() == "cpu"
+    for name in ("rms_error", "rms_torque", "smooth_peak"):
+        np.testing.assert_allclose(getattr(split, name), getattr(whole, name), rtol=1e-13, atol=0)
+        # Another chunk shape is other compiled code: the derivatives agree to rounding, relative
+        # to each gain's largest (measured 1e-17 absolute on a component 1e-4 of its column's).
+        d, ref = np.asarray(getattr(split, f"d_{name}")), np.asarray(getattr(whole, f"d_{name}"))
+        assert np.all(np.abs(d - ref) <= 1e-12 * np.max(np.abs(ref), axis=0)), name
+
+
 @pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
 def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     """Only theta changes from one evaluation to the next: no trace and no compile per call (a
