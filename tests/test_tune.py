@@ -83,6 +83,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
     measures and derivatives are its own, whatever the chunking (the derivatives to rounding)."""
     import jax
 
+    from fjtune.sim import simulate
     from fjtune.tune import sensitivity
 
     c, robot, kind, base, settings, _ = setup()
@@ -95,7 +96,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
     whole = make()(theta)
     assert calls == [2 * TRAIN]
     calls.clear()
-    monkeypatch.setattr(sensitivity, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
+    monkeypatch.setattr(simulate, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
     split = make()(theta)
     assert calls == [TRAIN, TRAIN] and jax.default_backend() == "cpu"
     for name in ("rms_error", "rms_torque", "smooth_peak"):

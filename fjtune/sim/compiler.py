@@ -15,8 +15,9 @@ members 3.36 / 5.32 s against 5.31 / 5.26 s (the box drifted between the rounds)
 agree to 1.6e-14 (forward) and 2.5e-11 (sensitivities), relative. (The RK4 stages' tangents
 are now also computed once, :func:`fjtune.fusion.tangents_computed_once`; with them XLA's
 default emitters ran the sensitivities of 128 members 1.1-1.3x faster than the classic one
-without them, but those of 8 members 0.8-0.9x, benchmarks/against.py on 12-17: the classic emitter stays.) The option is a CPU field of
-XLA's debug options, which other backends do not read (not checked on a GPU: none was lent).
+without them, but those of 8 members 0.8-0.9x, benchmarks/against.py on 12-17: the classic
+emitter stays.) The option is a CPU field of XLA's debug options, which other backends do not
+read (not checked on a GPU: none was lent).
 """
 
 from __future__ import annotations

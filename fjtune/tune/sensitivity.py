@@ -24,11 +24,9 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
-from ..sim.closed_loop import ClosedLoop
-from ..sim.problem import SimParams, SimSettings, batch_size, padded_chunks
-from ..sim.simulate import CPU_TILE, _delay_keys, _reference_rows
+from ..sim.problem import SimParams, SimSettings
+from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
-from ..sim.step import Stepper
 
 
 @jax.tree_util.register_dataclass
@@ -108,34 +106,28 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
                    chunk_size: int, *, gradient: str = "sensitivity") -> Callable[[Float[Array, " m"]], Sensitivity]:
     """theta -> :class:`Sensitivity` of every member of ``params`` at gains ``theta``.
 
-    ``params.gains`` supply the frozen gains. The batch is cut into chunks of ``chunk_size``
-    (split over the devices as in :func:`fjtune.simulate`) once, with their reference rows,
-    since only theta changes from one call to the next; chunks whose members share their
-    delays read the buffer by slices.
+    ``params.gains`` supply the frozen gains. The batch is cut into chunks of at most
+    ``chunk_size`` as :func:`fjtune.simulate` cuts it (split over the devices), once, with their
+    reference rows, since only theta changes from one call to the next; chunks whose members
+    share their delays read the buffer by slices.
     """
     if controller not in CONTROLLERS:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     batch = batch_function(gradient)
-    stepper = Stepper.of(ClosedLoop(robot.plant, CONTROLLERS[controller]), settings)
+    engine = Engine(robot, controller, settings, chunk_size=chunk_size)
+    stepper = engine.stepper(settings.dt)
     # Strong float64 leaves (as simulate makes them): weak-typed scalars from the config would
     # otherwise give the same batch a second compiled program.
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)
-    keys = _delay_keys(params, settings.dt)
-    order = np.lexsort(keys.T[::-1])
+    # The forward run's chunks (ordered by delay windows, at most a tile per CPU device: on one
+    # core of this box 256 members' sensitivities took 3.3x the time of 128, 2.5 s against 0.75 s).
+    order, parts = engine._chunks(params, settings, False)
     inverse = np.argsort(order)
-    params = jax.tree.map(lambda a: a[order], params)
-    size = min(chunk_size, batch_size(params))
-    if jax.default_backend() == "cpu":
-        # At most a tile per CPU device, as the forward run's chunks: on one core of this box
-        # (12-17) 256 members took 3.3x the time of 128 (2.5 s against 0.75 s, 1 s of two_link).
-        size = min(size, CPU_TILE * jax.device_count())
-    size = shard.round_to_devices(size)
     chunks = []
-    for start, (m, c) in zip(range(0, batch_size(params), size), padded_chunks(params, size)):
-        k = keys[order[start : start + m]]
+    for m, c, shared in parts:
         rows, idx = _reference_rows(c)
         placed, rows = shard.place(c, rows)
-        chunks.append((m, placed, rows, None if idx is None else shard.place(idx)[0], bool(np.all(k == k[0]))))
+        chunks.append((m, placed, rows, None if idx is None else shard.place(idx)[0], shared))
 
     def evaluate(theta) -> Sensitivity:
         release_programs_if_crowded()
