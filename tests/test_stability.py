@@ -15,6 +15,7 @@ import numpy as np
 import fjtune
 from fjtune import Status
 from fjtune.sim import forward, stability, verify
+from fjtune.sim.montecarlo import draw
 from fjtune.sim.problem import StepControl, broadcast, stack
 from fjtune.sim.simulate import Engine, simulate
 
@@ -232,6 +233,21 @@ def test_a_member_alone_has_the_numbers_it_has_among_forty():
     alone, among = run(broadcast(p.params, 1)), run(broadcast(p.params, 40))
     for k in ("rms_error", "rms_torque", "ultimate_bound", "peak_torque", "status"):
         assert alone[k][0] == among[k][0] and np.all(among[k] == among[k][0]), k
+
+
+def test_a_draws_stable_step_does_not_depend_on_its_launch():
+    """Monte-Carlo draws of two_link alone (16 members whole on one device) against the same
+    draws among 40 (split over the devices, 32 a device): every measure to the bit, the stable
+    step and the step margin from the closed loop's Jacobians included. Until 12-17 the start
+    Jacobians of a member alone ran at 1 member a device, whose code rounds apart from wider
+    launches' (shard.WIDE_PER_DEVICE): draws 0 and 39 had stable steps 1 ulp away."""
+    p = fjtune.load("two_link", "sim.t_end=4")
+    draws = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(40))
+    among = fjtune.simulate(p, draws).metrics
+    for i in (0, 39):
+        alone = fjtune.simulate(p, jax.tree.map(lambda a: a[i : i + 1], draws)).metrics
+        for k in alone:
+            np.testing.assert_array_equal(alone[k][0], among[k][i], err_msg=f"{k} of draw {i}")
 
 
 def test_placements_put_small_groups_on_the_least_loaded_device_most_steps_first(monkeypatch):

@@ -28,13 +28,19 @@ AXIS = "batch"
 # emits contracts multiply-adds into FMAs elsewhere, so a member alone came out up to 1.7e-14
 # (relative) away from the same member beside others (two_link; bit for bit without FMA).
 MIN_PER_DEVICE = 2
+# Members per device from which XLA:CPU's code for a launch is the same whatever their number
+# (AVX2, 12-17): the closed loop's Jacobians of a two_link member alone in a launch of 2, 4 or 8
+# per device had entries 1 ulp away from the same member's among 16 or more per device (81 of
+# 160 Jacobians), and with them its stable step; 16, 32 and 64 per device agree to the bit.
+WIDE_PER_DEVICE = 16
 
 
-def round_to_devices(size: int, devices: int | None = None) -> int:
+def round_to_devices(size: int, devices: int | None = None, *, at_least: int = WIDE_PER_DEVICE) -> int:
     """The chunk size rounded up to a multiple of the device count (an even split over
-    ``devices``, default all), with at least :data:`MIN_PER_DEVICE` members on each device."""
+    ``devices``, default all), with at least ``at_least`` members on each device (default
+    :data:`WIDE_PER_DEVICE`; never fewer than :data:`MIN_PER_DEVICE`)."""
     n = jax.device_count() if devices is None else devices
-    return max(-(-size // n), MIN_PER_DEVICE) * n
+    return max(-(-size // n), at_least, MIN_PER_DEVICE) * n
 
 
 def side_by_side() -> bool:

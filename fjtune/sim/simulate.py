@@ -153,12 +153,17 @@ class Engine:
         dispatch: see :func:`placements`)."""
         budget = chunk_size_for(self.robot, s, save, self.memory_budget_mb)
         size = self.chunk_size or budget
+        n = devices or jax.device_count()
+        wide = min(shard.WIDE_PER_DEVICE, max(1, budget // n))
         if jax.default_backend() == "cpu":
-            size = min(size, CPU_TILE * (devices or jax.device_count()))
+            size = min(size, CPU_TILE * n)
+            wide = min(wide, CPU_TILE)
         pad = 1 << (B - 1).bit_length()
         if devices == 1:
             pad = max(pad, min(SMALL_GROUP, budget))
-        return shard.round_to_devices(min(size, pad), devices)
+        # A member's bits are those of a wide launch (shard.WIDE_PER_DEVICE) unless the memory
+        # budget cannot hold one (steps of microseconds: buffers of millions of rows).
+        return shard.round_to_devices(min(size, pad), devices, at_least=wide)
 
     def run(self, params: SimParams, dt: float, *, save: bool = False, jac_points: int = 0):
         """Every member of ``params`` at step ``dt``: (metrics (B,), trajectories (B, T, k) or
@@ -209,6 +214,7 @@ class Engine:
         st = self.stepper(self.settings.dt)
         times = np.linspace(0.0, self.settings.t_end, points + 1)[1:]
         B = batch_size(params)
+        # at least WIDE_PER_DEVICE per device (the Jacobians' bits; no buffer here, so no budget)
         size = shard.round_to_devices(min(self.chunk_size or 4096, 1 << (B - 1).bit_length()))
         out = []
         for m, chunk in padded_chunks(params, size):

@@ -115,8 +115,8 @@ def compute(cfg: Config, job: Prepared, looks: Looks, timings: dict, primary: bo
                 got = None  # not this schedule's chunk
             if got is None:
                 # A look's last chunk is as short as it is: the engine pads it to a power of two (the
-                # programs the verification's re-runs use already), never below two members per device
-                # (a batch of one is a program whose last bits differ from the batched runs').
+                # programs the verification's re-runs use already), never below shard.WIDE_PER_DEVICE
+                # members a device (narrower launches' last bits differ from the batched runs').
                 full = compute_samples(cfg, job, np.resize(ids, max(len(ids), 2 * jax.device_count())), timings)
                 got = {name: a[: len(ids)] for name, a in full.items()} | {SAMPLE: ids}
                 if primary:

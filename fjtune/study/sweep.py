@@ -80,7 +80,7 @@ def chunk_size(cfg: Config, robot: Robot, settings: SimSettings, n_samples: int)
     if cfg.sim.chunk_size is not None:
         return cfg.sim.chunk_size
     cap = chunk_size_for(robot, settings, False, cfg.sim.memory_budget_mb)
-    return shard.round_to_devices(math.ceil(n_samples / math.ceil(n_samples / cap)))
+    return shard.round_to_devices(math.ceil(n_samples / math.ceil(n_samples / cap)), at_least=shard.MIN_PER_DEVICE)
 
 
 @dataclasses.dataclass(frozen=True)

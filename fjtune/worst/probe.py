@@ -105,7 +105,8 @@ class Probe:
         ``jax.jvp`` of the batched forward run over K D members (each start copied D times)."""
         K, D, d = directions.shape
         B = K * D
-        size = shard.round_to_devices(1 << (B - 1).bit_length())  # one program for every iteration
+        # one program for every iteration
+        size = shard.round_to_devices(1 << (B - 1).bit_length(), at_least=shard.MIN_PER_DEVICE)
         zz = np.resize(np.repeat(z, D, axis=0), (size, d))
         tt = np.resize(directions.reshape(B, d), (size, d))
         dtype = self.base.gains.dtype
