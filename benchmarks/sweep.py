@@ -10,8 +10,10 @@ computed). Runs: ``today`` (the defaults: the step per member from its stiffness
 verified by refinement), ``unverified`` (``sim.verify=false``: what verification costs),
 ``baseline`` (the same command with the package of commit 946fe82: fixed 1 ms step, no
 verification), ``kernels`` (today's with ``FJTUNE_WHOLE_LOOPS=0``: the time loop as separate
-kernels, as before 12-17 evening). Prints wall time, the engine's share, failures, unresolved and re-run counts
-from each run's sweep.json.
+kernels, as before 12-17 evening), ``warm`` (today's, timed on its second run: the first, untimed, fills
+the compilation cache, as a user's earlier sweep of the same robot would; each run still computes every
+chunk). Prints wall time, the engine's share, failures, unresolved and re-run counts from each run's
+sweep.json.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ SPECS = {
     "gain_scale": lambda a: ["sweep=gain_scale", f"sweep.seeds={a.draws}",
                              f"sweep.axes=[{{key:gains.scale,start:0.25,stop:{a.scale_max},num:11,log:true}}]"],
 }
-RUNS = {"today": [], "unverified": ["sim.verify=false"], "kernels": [], "baseline": None}
+RUNS = {"today": [], "unverified": ["sim.verify=false"], "kernels": [], "warm": [], "baseline": None}
 ENVS = {"kernels": {"FJTUNE_WHOLE_LOOPS": "0"}}
 
 
@@ -44,8 +46,10 @@ def sweep(a, run: str) -> tuple[float, dict]:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         spec = SPECS[a.spec](a)
-        cmd = [sys.executable, "-m", "fjtune", "sweep", "+experiment=two_link", *spec, f"sim.t_end={a.t_end}",
-               f"sweep.store={Path(tmp) / 'store'}", f"hydra.run.dir={out}", "sim.progress=false"]
+        command = lambda tag: [sys.executable, "-m", "fjtune", "sweep", "+experiment=two_link", *spec,
+                               f"sim.t_end={a.t_end}", f"sweep.store={Path(tmp) / ('store' + tag)}",
+                               f"hydra.run.dir={Path(tmp) / ('run' + tag)}", "sim.progress=false"]
+        cmd = command("")
         # Every run compiles from scratch (its own empty JAX cache): a run after another would
         # otherwise load the programs they share, and the comparison would be of caches.
         env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(Path(tmp) / "jax"), **ENVS.get(run, {})}
@@ -54,6 +58,8 @@ def sweep(a, run: str) -> tuple[float, dict]:
         else:
             cwd = REPO
             cmd += RUNS[run]
+        if run == "warm":  # fill the cache; its own store, so the timed run computes every chunk
+            subprocess.run(command("_fill") + RUNS[run], cwd=cwd, check=True, env=env, stdout=subprocess.DEVNULL)
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=cwd, check=True, env=env, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
