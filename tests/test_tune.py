@@ -79,12 +79,11 @@ def test_gradients_match_central_differences(gradient, measure_fd):
 
 def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_same_numbers(monkeypatch):
     """Twice the gradient tests' batch with the CPU tile at half of it per device: two chunks of
-    the tests' own size, against the batch as one chunk (padded to shard.WIDE_PER_DEVICE a
-    device); each member's measures and derivatives are its own, whatever the chunking (the
-    derivatives to rounding)."""
+    the tests' own size (its compiled program), against the batch as one chunk; each member's
+    measures and derivatives are its own, whatever the chunking (the derivatives to rounding)."""
     import jax
 
-    from fjtune.sim import shard, simulate
+    from fjtune.sim import simulate
     from fjtune.tune import sensitivity
 
     c, robot, kind, base, settings, _ = setup()
@@ -95,7 +94,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
     counted = lambda *a: calls.append(a[1].gains.shape[0]) or sensitivity._by_tangents(*a)
     monkeypatch.setitem(sensitivity.GRADIENTS, "sensitivity", counted)
     whole = make()(theta)
-    assert calls == [shard.round_to_devices(2 * TRAIN)]
+    assert calls == [2 * TRAIN]
     calls.clear()
     monkeypatch.setattr(simulate, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
     split = make()(theta)

@@ -125,10 +125,11 @@ class Engine:
     def stepper(self, dt: float) -> Stepper:
         return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), self.at(dt))
 
-    def _chunks(self, params: SimParams, s: SimSettings, save: bool, devices: int | None = None):
+    def _chunks(self, params: SimParams, s: SimSettings, save: bool, devices: int | None = None, *,
+                narrow: bool = False):
         """(members in order, [(real members, chunk, shared delays)]): members ordered by their
         delay windows so that chunks share them where the batch allows; each chunk split over
-        ``devices`` (default all)."""
+        ``devices`` (default all); ``narrow``: as :meth:`chunk_size_at`."""
         B = batch_size(params)
         keys = _delay_keys(params, s.dt)
         order = np.lexsort(keys.T[::-1])
@@ -137,24 +138,29 @@ class Engine:
             raise FjtuneError("sim.memory_budget_mb", self.memory_budget_mb,
                               f"one member at step {s.dt:.3g} s needs {need:.0f} MiB (its delay buffer holds "
                               f"{s.buffer_len} grid points); allow more, or a larger step (lower gains)")
-        size = self.chunk_size_at(B, s, save, devices)
+        size = self.chunk_size_at(B, s, save, devices, narrow=narrow)
         out = []
         for start, (m, chunk) in zip(range(0, B, size), padded_chunks(_take(params, order), size)):
             k = keys[order[start : start + m]]
             out.append((m, chunk, bool(np.all(k == k[0]))))
         return order, out
 
-    def chunk_size_at(self, B: int, s: SimSettings, save: bool, devices: int | None = None) -> int:
+    def chunk_size_at(self, B: int, s: SimSettings, save: bool, devices: int | None = None, *,
+                      narrow: bool = False) -> int:
         """Members per chunk for a batch of ``B`` at settings ``s``, split over ``devices``
         (default all): the chunk size or the memory budget's, at most a tile per CPU device, and
         for a batch smaller than that the batch padded to a power of two (the groups by step and
         the verification's re-runs come in many sizes, and each size would compile its own
         program); whole on one device at least SMALL_GROUP where the budget allows (its cost is
-        dispatch: see :func:`placements`)."""
+        dispatch: see :func:`placements`). At least :data:`shard.WIDE_PER_DEVICE` members a device
+        (the bits of wider launches) where the budget allows, or with ``narrow`` only
+        :data:`shard.MIN_PER_DEVICE` (the tuner's sensitivities: one chunking for a whole tuning
+        run, their derivatives agree across chunkings to rounding only, and its 8 training
+        members padded to 32 took 2.6x the time per evaluation, 0.81 s against 0.31 s, 12-18)."""
         budget = chunk_size_for(self.robot, s, save, self.memory_budget_mb)
         size = self.chunk_size or budget
         n = devices or jax.device_count()
-        wide = min(shard.WIDE_PER_DEVICE, max(1, budget // n))
+        wide = shard.MIN_PER_DEVICE if narrow else min(shard.WIDE_PER_DEVICE, max(1, budget // n))
         if jax.default_backend() == "cpu":
             size = min(size, CPU_TILE * n)
             wide = min(wide, CPU_TILE)
