@@ -153,7 +153,8 @@ class Engine:
         the verification's re-runs come in many sizes, and each size would compile its own
         program); whole on one device at least SMALL_GROUP where the budget allows (its cost is
         dispatch: see :func:`placements`). At least :data:`shard.WIDE_PER_DEVICE` members a device
-        (the bits of wider launches) where the budget allows, or with ``narrow`` only
+        (the bits of wider launches) where the budget allows (steps of microseconds have buffers of
+        millions of rows), or with ``narrow`` only
         :data:`shard.MIN_PER_DEVICE` (the tuner's sensitivities: one chunking for a whole tuning
         run, their derivatives agree across chunkings to rounding only, and its 8 training
         members padded to 32 took 2.6x the time per evaluation, 0.81 s against 0.31 s, 12-18)."""
@@ -167,8 +168,6 @@ class Engine:
         pad = 1 << (B - 1).bit_length()
         if devices == 1:
             pad = max(pad, min(SMALL_GROUP, budget))
-        # A member's bits are those of a wide launch (shard.WIDE_PER_DEVICE) unless the memory
-        # budget cannot hold one (steps of microseconds: buffers of millions of rows).
         return shard.round_to_devices(min(size, pad), devices, at_least=wide)
 
     def run(self, params: SimParams, dt: float, *, save: bool = False, jac_points: int = 0):
