@@ -126,10 +126,10 @@ class Engine:
         return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), self.at(dt))
 
     def _chunks(self, params: SimParams, s: SimSettings, save: bool, devices: int | None = None, *,
-                narrow: bool = False):
+                at_least: int = shard.WIDE_PER_DEVICE):
         """(members in order, [(real members, chunk, shared delays)]): members ordered by their
         delay windows so that chunks share them where the batch allows; each chunk split over
-        ``devices`` (default all); ``narrow``: as :meth:`chunk_size_at`."""
+        ``devices`` (default all); ``at_least``: as :meth:`chunk_size_at`."""
         B = batch_size(params)
         keys = _delay_keys(params, s.dt)
         order = np.lexsort(keys.T[::-1])
@@ -138,7 +138,7 @@ class Engine:
             raise FjtuneError("sim.memory_budget_mb", self.memory_budget_mb,
                               f"one member at step {s.dt:.3g} s needs {need:.0f} MiB (its delay buffer holds "
                               f"{s.buffer_len} grid points); allow more, or a larger step (lower gains)")
-        size = self.chunk_size_at(B, s, save, devices, narrow=narrow)
+        size = self.chunk_size_at(B, s, save, devices, at_least=at_least)
         out = []
         for start, (m, chunk) in zip(range(0, B, size), padded_chunks(_take(params, order), size)):
             k = keys[order[start : start + m]]
@@ -146,28 +146,26 @@ class Engine:
         return order, out
 
     def chunk_size_at(self, B: int, s: SimSettings, save: bool, devices: int | None = None, *,
-                      narrow: bool = False) -> int:
+                      at_least: int = shard.WIDE_PER_DEVICE) -> int:
         """Members per chunk for a batch of ``B`` at settings ``s``, split over ``devices``
         (default all): the chunk size or the memory budget's, at most a tile per CPU device, and
         for a batch smaller than that the batch padded to a power of two (the groups by step and
         the verification's re-runs come in many sizes, and each size would compile its own
-        program); whole on one device at least SMALL_GROUP where the budget allows (its cost is
-        dispatch: see :func:`placements`). At least :data:`shard.WIDE_PER_DEVICE` members a device
-        (the bits of wider launches) where the budget allows (steps of microseconds have buffers of
-        millions of rows), or with ``narrow`` only
-        :data:`shard.MIN_PER_DEVICE` (the tuner's sensitivities: one chunking for a whole tuning
-        run, their derivatives agree across chunkings to rounding only, and its 8 training
-        members padded to 32 took 2.6x the time per evaluation, 0.81 s against 0.31 s, 12-18)."""
+        program); ``at_least`` members a device where the budget allows (steps of microseconds
+        have buffers of millions of rows): by default :data:`shard.WIDE_PER_DEVICE`, the bits of
+        wider launches, which also pads a group whole on one device (its cost is dispatch: see
+        :func:`placements`). The tuner's sensitivities ask for :data:`shard.MIN_PER_DEVICE`: one
+        chunking for a whole tuning run, derivatives that agree across chunkings to rounding
+        only, and its 8 training members padded to 32 took 2.6x the time per evaluation (0.81 s
+        against 0.31 s, 12-18)."""
         budget = chunk_size_for(self.robot, s, save, self.memory_budget_mb)
         size = self.chunk_size or budget
         n = devices or jax.device_count()
-        wide = shard.MIN_PER_DEVICE if narrow else min(shard.WIDE_PER_DEVICE, max(1, budget // n))
+        wide = min(at_least, max(1, budget // n))
         if jax.default_backend() == "cpu":
             size = min(size, CPU_TILE * n)
             wide = min(wide, CPU_TILE)
         pad = 1 << (B - 1).bit_length()
-        if devices == 1:
-            pad = max(pad, min(SMALL_GROUP, budget))
         return shard.round_to_devices(min(size, pad), devices, at_least=wide)
 
     def run(self, params: SimParams, dt: float, *, save: bool = False, jac_points: int = 0):
@@ -375,9 +373,10 @@ def _run_by_step(engine: Engine, params: SimParams, dts: np.ndarray, save: bool,
 # on the 2-core box (12-17, 2 s at 1 ms, five rounds), one group whole on one device against
 # split over both: two_link 0.99x the time at 4 members, 0.97x at 16, 1.12x at 32, 1.23x at 64
 # (single_link 1.00x, 1.00x, 1.43x, 1.10x), and 16 members stepped no slower than 4.
-# So a group of at most SMALL_GROUP runs whole on one device, padded to SMALL_GROUP: one
-# placement and one size, so one compiled program per step for every small group (a lone
-# member, verification's re-runs of a few), and the bits of larger chunks (split 2 per device,
+# So a group of at most SMALL_GROUP runs whole on one device, padded to shard.WIDE_PER_DEVICE
+# (16 too; Engine.chunk_size_at): one placement and one size, so one compiled program per step
+# for every small group (a lone member, verification's re-runs of a few), and the bits of larger
+# chunks (split 2 per device,
 # the paper's two_link case with its trajectory saved had an RMS error 1 ulp away from the same
 # member among 40: tests/test_stability.py); and where a call has several groups of at most
 # SIDE_BY_SIDE_MAX (members at different steps), those run whole too, the devices running them

@@ -121,7 +121,7 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)
     # The forward run's chunks (ordered by delay windows, at most a tile per CPU device: on one
     # core of this box 256 members' sensitivities took 3.3x the time of 128, 2.5 s against 0.75 s).
-    order, parts = engine._chunks(params, settings, False, narrow=True)
+    order, parts = engine._chunks(params, settings, False, at_least=shard.MIN_PER_DEVICE)
     inverse = np.argsort(order)
     chunks = []
     for m, c, shared in parts:
