@@ -22,7 +22,7 @@ import pytest
 import fjtune
 from fjtune.cli import main
 from fjtune.config import AxisConfig, SweepConfig, compose, names
-from fjtune.sim.montecarlo import draw
+from fjtune.sim.montecarlo import DRAW_BLOCK, draw, draw_one
 from fjtune.sim.problem import GAIN_NAMES, stack
 from fjtune.sim.simulate import simulate
 from fjtune.study.grid import grid_from
@@ -115,6 +115,28 @@ def test_montecarlo_draws_do_not_depend_on_chunking_or_order():
     assert not np.array_equal(amp[1], amp[2])
     other_seed = sample_params(base, grid, mc, cfg.seed + 1, ids)
     assert not np.array_equal(amp, np.asarray(other_seed.plant.pert_amp))
+
+
+def test_a_draw_is_its_key_alone_on_either_side_of_a_block():
+    """Member b of a batch is ``draw_one`` of its own key fold_in(PRNGKey(seed), ids[b]), drawn by
+    itself op by op (no blocks, no jit): in the first block, the second (padded) one, and for a
+    batch of per-member bases."""
+    cfg = config()
+    _, _, base, _ = build(cfg)
+    mc, seed = cfg.montecarlo, cfg.seed + 3
+    ids = np.arange(100, 100 + DRAW_BLOCK + 9)
+    batch = draw(base, mc, seed, ids)
+    bases = stack([base.replace(gains=base.gains * (1 + j / 8)) for j in range(ids.size)])
+    per_member = draw(bases, mc, seed, ids)
+    for b in (0, 5, DRAW_BLOCK - 1, DRAW_BLOCK, ids.size - 1):
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), np.uint32(ids[b]))
+        alone = draw_one(base, mc, key)
+        for a, e in zip(jax.tree.leaves(batch), jax.tree.leaves(alone)):
+            np.testing.assert_array_equal(np.asarray(a)[b], np.asarray(e))
+        own = draw_one(jax.tree.map(lambda a: jax.numpy.asarray(a)[b], bases), mc, key)
+        for a, e in zip(jax.tree.leaves(per_member), jax.tree.leaves(own)):
+            np.testing.assert_array_equal(np.asarray(a)[b], np.asarray(e))
+    assert not np.array_equal(np.asarray(batch.plant.pert_amp)[0], np.asarray(batch.plant.pert_amp)[DRAW_BLOCK])
 
 
 # ---- the verb ---------------------------------------------------------------------------------

@@ -9,6 +9,8 @@ tuning share this module without the simulation layer knowing the config.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from typing import Protocol
 
 import jax
@@ -61,15 +63,62 @@ def draw_one(base: SimParams, mc: Ranges, key) -> SimParams:
     return base.replace(plant=plant, x0=base.x0.at[:n].add(dq))
 
 
+# Members one compiled draw takes: a batch of any size is drawn in blocks of this many (the last
+# padded), so that a new batch size does not compile the draw's few dozen small programs again
+# op by op (about 2 s per size, 12-18; the report draws dozens of sizes).
+DRAW_BLOCK = 512
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Ranges:
+    """:class:`Ranges` as data (a new range compiles nothing); only whether a delay is drawn is static."""
+
+    amp_factor: Array
+    freq_factor: Array
+    phase_jitter: Array
+    tau1: Array | None
+    tau2: Array | None
+    dist_factor: Array
+    init_offset: Array
+
+    @classmethod
+    def of(cls, mc: Ranges, dtype) -> _Ranges:
+        arr = lambda v: None if v is None else np.asarray(v, dtype)
+        return cls(*(arr(getattr(mc, f.name)) for f in dataclasses.fields(cls)))
+
+
+@functools.cache
+def _block_fn(batched: bool):
+    @jax.jit
+    def block(base, ranges, seed, ids):
+        root = jax.random.PRNGKey(seed)
+        keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(ids)
+        return jax.vmap(lambda b, key: draw_one(b, ranges, key), in_axes=(0 if batched else None, 0))(base, keys)
+
+    return block
+
+
 def draw(base: SimParams, mc: Ranges, seed: int, ids: Int[Array, " B"] | np.ndarray) -> SimParams:
     """A batch: member b perturbed with key fold_in(PRNGKey(seed), ids[b]).
 
-    ``base`` may be a single member or already a batch (then one draw per member).
+    ``base`` may be a single member or already a batch (then one draw per member). Drawn in
+    blocks of :data:`DRAW_BLOCK` members by one compiled program; member b's numbers depend on
+    (seed, ids[b]) alone, so the blocks change nothing.
     """
-    root = jax.random.PRNGKey(seed)
-    keys = jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(ids, jnp.uint32))
+    ids = np.asarray(ids, np.uint32)
     batched = base.gains.ndim == 2
-    return jax.vmap(lambda b, key: draw_one(b, mc, key), in_axes=(0 if batched else None, 0))(base, keys)
+    block, ranges = _block_fn(batched), _Ranges.of(mc, base.plant.theta0.dtype)
+    B = ids.shape[0]
+    if B == 0:
+        return jax.tree.map(lambda a: jnp.zeros((0,) + np.shape(a)[batched:], np.asarray(a).dtype), base)
+    parts = []
+    for lo in range(0, B, DRAW_BLOCK):
+        take = np.arange(lo, min(lo + DRAW_BLOCK, B))
+        rows = np.concatenate([take, np.full(DRAW_BLOCK - take.size, take[-1])])  # the last block padded
+        part = jax.tree.map(lambda a: np.asarray(a)[rows], base) if batched else base
+        parts.append(jax.tree.map(lambda a: np.asarray(a)[: take.size], block(part, ranges, np.uint32(seed), ids[rows])))
+    return jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)  # device arrays, as draw_one's
 
 
 def drawn_numbers(base: SimParams, params: SimParams) -> dict[str, Float[np.ndarray, "B k"]]:
