@@ -282,3 +282,39 @@ def test_runs_of_other_lengths_windows_and_thresholds_share_one_program_and_meas
                                        rtol=1e-13)
     assert sizes[0] == sizes[1] == sizes[2]
     assert Status.DIVERGED == m["status"]  # the low threshold did decide the last verdict
+
+
+def test_narrow_launches_at_a_step_and_a_quarter_of_it_share_one_program_and_the_buffer_length_changes_no_number():
+    """The step is data, and a narrow launch at the configured step, half or a quarter of it gets
+    one buffer length, so they share one compiled forward program (the jit's cache does not
+    grow); the next three halvings get the next length, and a wide launch keeps its own. Each
+    run computes, to the bit, what the same step computes with the buffer only as long as it
+    needs (a separately compiled program); where the memory budget cannot hold the longer
+    buffers, the buffer stays as it was."""
+    import dataclasses
+
+    from fjtune.sim import shard
+    from fjtune.sim import simulate as sim
+    from fjtune.sim.montecarlo import draw
+
+    p = load("single_link", "sim.t_end=0.3")
+    eng = sim.Engine(p.robot, p.controller, p.settings)
+    narrow = shard.WIDE_PER_DEVICE
+    lengths = [eng.program_settings(p.settings.dt / 2**j, narrow).buffer_len for j in range(6)]
+    assert lengths[0] == lengths[1] == lengths[2] < lengths[3] == lengths[4] == lengths[5]
+    assert lengths[0] == eng.at(p.settings.dt / 4).buffer_len > eng.at(p.settings.dt).buffer_len
+    assert eng.program_settings(p.settings.dt, 2 * narrow).buffer_len == eng.at(p.settings.dt).buffer_len
+    params = jax.tree.map(lambda a: np.asarray(a, np.float64),
+                          draw(p.params, p.config.montecarlo, p.config.seed, np.arange(narrow * jax.device_count())))
+    rows, idx = sim._reference_rows(params)
+    placed, rows = shard.place(params, rows)
+    sizes = []
+    for dt in (p.settings.dt, p.settings.dt / 4):
+        shared = sim._run(eng.stepper(dt, per_device=narrow), placed, rows, idx, shared_delays=True)[0]
+        sizes.append(sim._run._cache_size())
+        alone = sim._run(eng.stepper(dt), placed, rows, idx, shared_delays=True)[0]  # the buffer it needs
+        for k in shared:
+            np.testing.assert_array_equal(np.asarray(shared[k]), np.asarray(alone[k]), err_msg=f"{k} at dt={dt}")
+    assert sizes[0] + 1 == sizes[1]  # the exact-length program of the first step, not a new shared one
+    tight = sim.Engine(p.robot, p.controller, p.settings, memory_budget_mb=1.0)
+    assert tight.program_settings(p.settings.dt, narrow).buffer_len == eng.at(p.settings.dt).buffer_len

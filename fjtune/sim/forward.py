@@ -6,7 +6,8 @@ the start and the runs at every step).
 One jitted function per (structure, step settings, layout): the plant, the controller, the
 step settings and the layout flags are static; every number of every member is data, so new
 gains, delays, scales, initial states or references never recompile, and neither do the run's
-length, measuring window and threshold (the stepper's span).
+step (where the buffer's length is the same), length, measuring window and threshold (the
+stepper's span).
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, *, sh
     Returns (metrics: name -> (B,), trajectory: name -> (B, T, k) or None, the held points
     (``jac_points`` :class:`Held`, for :func:`held_jacobian`) or None).
     """
-    loop, h, n_steps = stepper.loop, stepper.settings.dt, stepper.span.n_steps
+    loop, h, n_steps = stepper.loop, stepper.span.dt, stepper.span.n_steps
     p, c, ref0, carry = start(stepper, params, ref_rows, ref_idx, shared_delays)
     shared = ref_idx is None
     save = save_stride > 0

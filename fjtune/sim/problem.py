@@ -36,9 +36,10 @@ class SimParams:
 
 @dataclasses.dataclass(frozen=True)
 class SimSettings:
-    """Batch-wide settings. dt, tau_max (the buffer's capacity), switching and, for a saved
-    trajectory, save_every and t_end recompile (:meth:`program`, the output's shape); t_end,
-    settle and divergence_threshold are otherwise data (:meth:`span`)."""
+    """Batch-wide settings. The buffer's length (tau_max / dt, rounded up to a power of two),
+    switching and, for a saved trajectory, save_every / dt and t_end recompile (:meth:`program`,
+    the output's shape); dt, t_end, settle and divergence_threshold are otherwise data
+    (:meth:`span`)."""
 
     dt: float = 1e-3
     t_end: float = 20.0
@@ -78,21 +79,23 @@ class SimSettings:
 
     def program(self) -> StepSettings:
         """What the compiled step depends on (the rest is data: :meth:`span`)."""
-        # Room for the longest delay plus the 3-point read window; a power of two so that nearby
-        # delays share one compiled program.
-        return StepSettings(dt=self.dt, buffer_len=int(round(self.tau_max / self.dt)) + 4, switching=self.switching)
+        # Room for the longest delay plus the 3-point read window: a power of two (__post_init__),
+        # so that nearby delays, and steps given the same capacity, share one compiled program.
+        return StepSettings(buffer_len=int(round(self.tau_max / self.dt)) + 4, switching=self.switching)
 
     def span(self) -> Span:
-        """The run's length, measuring window and threshold, as data for the compiled program."""
-        return Span(n_steps=np.int32(self.n_steps), settle_time=float(self.settle_time),
+        """The step, the run's length, measuring window and threshold, as data for the compiled
+        program."""
+        return Span(dt=float(self.dt), n_steps=np.int32(self.n_steps), settle_time=float(self.settle_time),
                     threshold=float(self.divergence_threshold))
 
 
 @dataclasses.dataclass(frozen=True)
 class StepSettings:
-    """The batch-wide settings a compiled step depends on (static): a new value recompiles."""
+    """The batch-wide settings a compiled step depends on (static): a new value recompiles. The
+    step itself is data (:class:`Span`): runs at different steps whose buffers have the same
+    length share a program."""
 
-    dt: float
     buffer_len: int  # grid points the delay ring buffer holds
     switching: str
 
@@ -103,6 +106,7 @@ class Span:
     """The run's extent as data, so that runs differing only in their length, measuring window
     or threshold share one compiled program (Python floats: they take the run's precision)."""
 
+    dt: Float[Array, ""]  # the step [s]
     n_steps: Int[Array, ""]
     settle_time: Float[Array, ""]  # start of the measuring window [t_s, t_end]
     threshold: Float[Array, ""]  # |x| above it is growth (SimSettings.divergence_threshold)

@@ -24,6 +24,7 @@ The batch is organised before it is compiled and run:
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +51,16 @@ _BYTES = 8
 # size (dispatched together, so the host prepares the next while the devices compute).
 # Accelerators take whole chunks: their cost per kernel is launch, not cache.
 CPU_TILE = 128
+# Halvings of the configured step whose narrow launches share one compiled program. The step is
+# data and only the delay buffer's length is static, so a narrow launch at the configured step,
+# at half of it or at a quarter gets the quarter step's buffer and one program between them
+# (then the next three halvings, and so on): compiling two_link's step takes about 8 s, and the
+# report compiled it for a dozen steps at 16 members a device. The longer buffer costs a launch
+# about 60 ns a member for each row more (12-18: it is written whole before the run, read and
+# written only where a step reads and writes), about 7 % of a 20 s run at 1 ms for 4x the rows,
+# so wide launches, whose programs a sweep's run and re-runs do not share anyway, keep the
+# buffer they need.
+PROGRAM_OCTAVES = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,8 +133,29 @@ class Engine:
         """The settings with the step ``dt``."""
         return dataclasses.replace(self.settings, dt=float(dt))
 
-    def stepper(self, dt: float) -> Stepper:
-        return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), self.at(dt))
+    def program_settings(self, dt: float, per_device: int) -> SimSettings:
+        """:meth:`at` for a launch of ``per_device`` members a device: for a narrow launch (at
+        most :data:`shard.WIDE_PER_DEVICE`) the delay buffer is as long as the finest step of
+        ``dt``'s :data:`PROGRAM_OCTAVES` needs, where the memory budget holds it."""
+        s = self.at(dt)
+        if per_device > shard.WIDE_PER_DEVICE:
+            return s
+        octave = math.floor(math.log2(self.settings.dt / dt) + 1e-9)  # halvings below the configured step
+        finest = self.settings.dt / 2.0 ** (PROGRAM_OCTAVES * (octave // PROGRAM_OCTAVES) + PROGRAM_OCTAVES - 1)
+        length = dataclasses.replace(self.settings, dt=finest).buffer_len
+        if length <= s.buffer_len:  # the finest step itself, or a step between the halvings
+            return s
+        # (length - 4.5) dt rounds up to length - 4 grid points, and the buffer to length
+        wide = dataclasses.replace(s, tau_max=(length - 4.5) * dt)
+        if member_bytes(self.robot, wide, False) * per_device * jax.device_count() > self.memory_budget_mb * 2**20:
+            return s
+        return wide
+
+    def stepper(self, dt: float, *, per_device: int | None = None) -> Stepper:
+        """The step at ``dt``; with ``per_device``, that of a launch of so many members a device
+        (:meth:`program_settings`)."""
+        s = self.at(dt) if per_device is None else self.program_settings(dt, per_device)
+        return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), s)
 
     def _chunks(self, params: SimParams, s: SimSettings, save: bool, devices: int | None = None, *,
                 at_least: int = shard.WIDE_PER_DEVICE):
@@ -179,9 +211,10 @@ class Engine:
         """:meth:`run` without waiting for it: every chunk dispatched, split over the devices or
         whole on ``device`` (an index into ``jax.devices()``); :meth:`collect` fetches them."""
         release_programs_if_crowded()  # before this run compiles: a long job's programs pile up
-        st, s = self.stepper(dt), self.at(dt)
+        s = self.at(dt)
         stride = s.save_stride if save else 0
         order, chunks = self._chunks(params, s, save, None if device is None else 1)
+        st = self.stepper(dt, per_device=batch_size(chunks[0][1]) // (1 if device is not None else jax.device_count()))
         if self.progress and len(chunks) > 1:
             from tqdm.auto import tqdm
 

@@ -89,7 +89,8 @@ def phases(p: SimParams, t) -> Float[Array, "2 P B"]:
 class Stepper:
     """The step of one compiled program, a pytree: the closed loop's structure and the step's
     settings are static (part of the program), the run's :class:`~.problem.Span` is data (a new
-    length, window or threshold runs the same program); the numbers are in :class:`Constants`."""
+    step with the same buffer length, a new length, window or threshold runs the same program);
+    the numbers are in :class:`Constants`."""
 
     loop: ClosedLoop
     settings: StepSettings
@@ -110,7 +111,7 @@ class Stepper:
         shared delays the windows' one offset is their first row's. (Member 0's would live on
         one device only: an all-reduce in every program split over devices, and XLA:CPU's two
         devices, with many chunks queued, could wait on each other there until it aborted.)"""
-        h = self.settings.dt
+        h = self.span.dt
         w = p.plant.pert_freq
         rot = jnp.stack([jnp.stack([jnp.cos(w * h / 2), jnp.sin(w * h / 2)]), jnp.stack([jnp.cos(w * h), jnp.sin(w * h)])])
         tau = p.plant.tau
@@ -189,7 +190,7 @@ class Stepper:
         store for grid point k + 1). ``wins``: :meth:`windows` at this step. Pure in its
         inputs, so the sensitivities differentiate exactly this."""
         loop, s = self.loop, self.settings
-        h = s.dt
+        h = self.span.dt
         k, y, z = carry.k, carry.y, carry.z
         t = k.astype(y.q1.dtype) * h
         ref_half, ref_end = refs

@@ -78,7 +78,7 @@ def run(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, theta
     not differentiated) and ``status``; derivatives: ``d_<measure>`` (B, m) for the three
     smooth ones. ``ref_rows``/``ref_idx``: as :func:`fjtune.sim.forward.run`.
     """
-    loop, h = stepper.loop, stepper.settings.dt
+    loop, h = stepper.loop, stepper.span.dt
     c0 = stepper.constants(batch_last(params), shared_delays, ref_rows)
     with_theta = lambda th: dataclasses.replace(c0, p=param_fn(c0.p, th))
     m = theta.shape[0]

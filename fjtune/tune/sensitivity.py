@@ -24,7 +24,7 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
-from ..sim.problem import SimParams, SimSettings
+from ..sim.problem import SimParams, SimSettings, batch_size
 from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
 
@@ -103,8 +103,11 @@ def batch_function(gradient: str):
 
 
 def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params: SimParams, free: tuple[int, ...],
-                   chunk_size: int, *, gradient: str = "sensitivity") -> Callable[[Float[Array, " m"]], Sensitivity]:
-    """theta -> :class:`Sensitivity` of every member of ``params`` at gains ``theta``.
+                   chunk_size: int, *, gradient: str = "sensitivity",
+                   dt: float | None = None) -> Callable[[Float[Array, " m"]], Sensitivity]:
+    """theta -> :class:`Sensitivity` of every member of ``params`` at gains ``theta``, at step
+    ``dt`` (default ``settings.dt``, which the steps sharing a program are counted from:
+    :meth:`~fjtune.sim.simulate.Engine.program_settings`).
 
     ``params.gains`` supply the frozen gains. The batch is cut into chunks of at most
     ``chunk_size`` as :func:`fjtune.simulate` cuts it (split over the devices), once, with their
@@ -115,13 +118,14 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
         raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     batch = batch_function(gradient)
     engine = Engine(robot, controller, settings, chunk_size=chunk_size)
-    stepper = engine.stepper(settings.dt)
     # Strong float64 leaves (as simulate makes them): weak-typed scalars from the config would
     # otherwise give the same batch a second compiled program.
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)
     # The forward run's chunks (ordered by delay windows, at most a tile per CPU device: on one
     # core of this box 256 members' sensitivities took 3.3x the time of 128, 2.5 s against 0.75 s).
-    order, parts = engine._chunks(params, settings, False, at_least=shard.MIN_PER_DEVICE)
+    dt = settings.dt if dt is None else dt
+    order, parts = engine._chunks(params, engine.at(dt), False, at_least=shard.MIN_PER_DEVICE)
+    stepper = engine.stepper(dt, per_device=batch_size(parts[0][1]) // jax.device_count())
     inverse = np.argsort(order)
     chunks = []
     for m, c, shared in parts:

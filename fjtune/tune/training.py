@@ -49,10 +49,9 @@ class Trainer:
         return float(np.min(stability.step_for(stable, self.settings.dt, grid, self.step.safety)))
 
     def _fn(self, dt: float):
-        if dt not in self._fns:
-            settings = dataclasses.replace(self.settings, dt=dt)
-            self._fns[dt] = sensitivity_fn(self.robot, self.controller, settings, self.train, self.free,
-                                           self.chunk_size, gradient=self.gradient)
+        if dt not in self._fns:  # steps within a few halvings of the accuracy step share a program
+            self._fns[dt] = sensitivity_fn(self.robot, self.controller, self.settings, self.train, self.free,
+                                           self.chunk_size, gradient=self.gradient, dt=dt)
         return self._fns[dt]
 
     def __call__(self, theta) -> tuple[Sensitivity, dict]:
