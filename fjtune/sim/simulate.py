@@ -55,11 +55,12 @@ CPU_TILE = 128
 # data and only the delay buffer's length is static, so a narrow launch at the configured step,
 # at half of it or at a quarter gets the quarter step's buffer and one program between them
 # (then the next three halvings, and so on): compiling two_link's step takes about 8 s, and the
-# report compiled it for a dozen steps at 16 members a device. The longer buffer costs a launch
-# about 60 ns a member for each row more (12-18: it is written whole before the run, read and
-# written only where a step reads and writes), about 7 % of a 20 s run at 1 ms for 4x the rows,
-# so wide launches, whose programs a sweep's run and re-runs do not share anyway, keep the
-# buffer they need.
+# report compiled 16-a-device programs for nine (step, controller) pairs of two_link, six since.
+# The longer buffer costs a launch about 60 ns a member for each row more (12-18: it is written
+# whole before the run, then read and written only where a step reads and writes): 5-8 % of a
+# 20 s run at 1 ms for 4x the rows, about 4 % of an evaluation of the tuner's 8 training
+# members (0.414 against 0.396 s, best of ten). So wide launches, whose programs a sweep's run
+# and its re-runs do not share anyway, keep the buffer they need.
 PROGRAM_OCTAVES = 3
 
 
