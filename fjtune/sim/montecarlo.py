@@ -112,11 +112,13 @@ def draw(base: SimParams, mc: Ranges, seed: int, ids: Int[Array, " B"] | np.ndar
     B = ids.shape[0]
     if B == 0:
         return jax.tree.map(lambda a: jnp.zeros((0,) + np.shape(a)[batched:], np.asarray(a).dtype), base)
+    if batched:  # to the host once, not once a block
+        base = jax.tree.map(np.asarray, base)
     parts = []
     for lo in range(0, B, DRAW_BLOCK):
         take = np.arange(lo, min(lo + DRAW_BLOCK, B))
         rows = np.concatenate([take, np.full(DRAW_BLOCK - take.size, take[-1])])  # the last block padded
-        part = jax.tree.map(lambda a: np.asarray(a)[rows], base) if batched else base
+        part = jax.tree.map(lambda a: a[rows], base) if batched else base
         parts.append(jax.tree.map(lambda a: np.asarray(a)[: take.size], block(part, ranges, np.uint32(seed), ids[rows])))
     return jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)  # device arrays, as draw_one's
 
