@@ -116,6 +116,23 @@ def problem():
     return fjtune.load("two_link", SHORT)
 
 
+
+def test_load_from_several_threads_at_once_gives_each_its_own_config():
+    """Hydra composes through process-global singletons; threads (the report's parts side by
+    side) load at the same time and each gets the config it asked for, as loaded alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    asks = [(name, f"gains.scale={s}") for name in ("single_link", "two_link", "two_link_diff") for s in (1, 2, 3)]
+    alone = [fjtune.load(*a).config for a in asks]
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # threads take turns often: without the lock, 1-3 of 3 rounds failed
+    try:
+        with ThreadPoolExecutor(len(asks)) as pool:
+            for _ in range(3):
+                assert list(pool.map(lambda a: fjtune.load(*a).config, asks)) == alone
+    finally:
+        sys.setswitchinterval(switch)
+
 def test_simulate_a_problem_is_simulate_of_its_parts(problem):
     res = fjtune.simulate(problem)
     parts = fjtune.simulate(problem.robot, broadcast(problem.params, 1), controller=problem.controller,

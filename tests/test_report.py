@@ -7,6 +7,7 @@ sweep tests' program shape), so compiled programs come from the persistent cache
 
 from __future__ import annotations
 
+import json
 import re
 
 import jax.numpy as jnp
@@ -118,25 +119,41 @@ def test_results_dir_env(monkeypatch, tmp_path):
     assert report.results_dir() == report.RESULTS_DIR
 
 
-def test_tiny_report_readme_links_exist(tmp_path):
+def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tmp_path):
+    """A tiny report, its parts one after another and then side by side (threads): every table,
+    figure and stated number the same to the byte."""
     sizes = report.Sizes(scale=(0.5, 300.0, 2), scale_seeds=4, gain_points=2, gain_seeds=4, map_points=2,
                          map_seeds=2, montecarlo_seeds=8, certified=(), chunk=8)
-    facts = report.build_report(tmp_path, sizes, cases=("single_link",), examples=("single_link",),
-                                overrides=("sim.t_end=0.2", FAST_THEORY))
-    text = (tmp_path / "README.md").read_text()
+    kw = dict(cases=("single_link",), examples=("single_link",), overrides=("sim.t_end=0.2", FAST_THEORY))
+    one, side = tmp_path / "one", tmp_path / "side"
+    facts = report.build_report(one, sizes, parts_at_once=1, **kw)
+    text = (one / "README.md").read_text()
     # where the time went: the parts account for the run, each one's compiling inside its wall time
     parts = facts["parts"]
-    assert [q["part"] for q in parts] == ["the five cases", "single_link: sweeps",
+    assert [q["part"] for q in parts] == ["the five cases", "the five cases: figures, table", "single_link: sweeps",
                                           "single_link: theory columns, figures, tables"]
     assert 0.8 * facts["seconds"] <= sum(q["wall_s"] for q in parts) <= facts["seconds"]
     assert all(0 <= q["compile_s"] <= q["wall_s"] for q in parts)
     assert "## Where the time went" in text and "| single_link: sweeps |" in text
+    facts2 = report.build_report(side, sizes, parts_at_once=2, **kw)
+    assert facts2["parts_at_once"] == 2 and "side by side" in (side / "README.md").read_text()
+    # the two parts computed at once: each inside the whole, and its compiling its own thread's
+    assert all(0 <= q["compile_s"] <= q["wall_s"] <= facts2["seconds"] for q in facts2["parts"])
+    drawn = lambda d: sorted(f.relative_to(d) for f in (d / "figures").iterdir()) + sorted(
+        f.relative_to(d) for f in (d / "tables").iterdir())
+    files = drawn(one)
+    assert files == drawn(side) and len(files) >= 20  # the panels, 9 figures of the example, their tables
+    for f in files:
+        assert (one / f).read_bytes() == (side / f).read_bytes(), f
+    stated = lambda d: {k: v for k, v in json.loads((d / "report.json").read_text()).items()
+                        if k not in ("seconds", "parts", "parts_at_once")}
+    assert stated(one) == stated(side)
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert len(links) == 1 + 6 + 1 + 1 + 1  # panels, scale + six gains, map, histograms
     for link in links:
-        assert (tmp_path / link).is_file(), link
+        assert (one / link).is_file(), link
     assert "NOT certified" in text
-    header = (tmp_path / "tables" / "single_link_scale.csv").read_text().splitlines()[0]
+    header = (one / "tables" / "single_link_scale.csv").read_text().splitlines()[0]
     assert {"certified_tight", "min_ratio_tight", "mu_printed"} <= set(header.split(","))
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import re
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -108,29 +109,35 @@ class Job:
     outdir: Path | None  # hydra.run.dir (hydra.sweep.dir's job directory in a multirun); not made or checked
 
 
+# Hydra's compose API lives in process-global singletons (GlobalHydra, HydraConfig): one
+# composition at a time, so that threads (the report's parts, side by side) may load configs.
+_COMPOSING = threading.RLock()
+
+
 @contextlib.contextmanager
 def _composing(verb: str, overrides: Sequence[str]):
     """Hydra's compose API initialised on ``conf/`` for ``verb``: yields Hydra's HydraConfig
     singleton; Hydra / OmegaConf errors come out as one-line FjtuneError, and Hydra's global
-    state is as it was afterwards."""
+    state is as it was afterwards. Holds :data:`_COMPOSING` throughout."""
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
 
-    register()
-    hydra_config = HydraConfig.instance()
-    before = hydra_config.cfg
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
-            yield hydra_config
-    except FjtuneError:
-        raise
-    except Exception as exc:  # Hydra / OmegaConf composition errors: one line
-        raise explain(exc, overrides) from None
-    finally:
+    with _COMPOSING:
+        register()
+        hydra_config = HydraConfig.instance()
+        before = hydra_config.cfg
         GlobalHydra.instance().clear()
-        hydra_config.cfg = before
+        try:
+            with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name=verb):
+                yield hydra_config
+        except FjtuneError:
+            raise
+        except Exception as exc:  # Hydra / OmegaConf composition errors: one line
+            raise explain(exc, overrides) from None
+        finally:
+            GlobalHydra.instance().clear()
+            hydra_config.cfg = before
 
 
 def jobs(overrides: Sequence[str], *, verb: str = "simulate", multirun: bool = False,

@@ -9,16 +9,18 @@ explains each figure.
 
 Every sweep runs through the sweep's own steps (:mod:`fjtune.study.sweep`) in chunks of one
 size, at the experiments' own t_end and dt, so one compiled program per example serves all of
-them; chunks are stored (``sweep.store``) and reused on rerun.
+them; chunks are stored (``sweep.store``) and reused on rerun. The computing parts run side by
+side in threads (:data:`PARTS_AT_ONCE`), the drawing in the caller's thread.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
-from contextlib import contextmanager
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -213,6 +215,15 @@ def summary_rows(grid, results: dict, theory: dict[str, dict]) -> list[dict]:
 # ---- the report ---------------------------------------------------------------------------------
 
 
+def cases_report(runs: dict, figdir: Path, tabdir: Path) -> dict:
+    """The five cases' panels and table (:func:`case_runs`' runs); returns each case's measures."""
+    for name, (controller, tr, _) in runs.items():
+        save_figure(paper_panels(tr["t"], tr, f"{name}: {controller} controller"), figdir / f"{name}_panels.png",
+                    dpi=DPI)
+    write_text(tabdir / "cases.csv", csv_text([{"case": n, "controller": c, **m} for n, (c, _, m) in runs.items()]))
+    return {n: m for n, (_, _, m) in runs.items()}
+
+
 def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> dict:
     """Figures and tables of one example; returns the numbers the README states."""
     cfg0 = studies["scale"][0]
@@ -308,42 +319,79 @@ def front_section(out: Path, figdir: Path) -> dict:
     return {"command": FRONT_COMMAND, "path": str(FRONT_RUN / "front.json"), **front}
 
 
-@contextmanager
-def _part(parts: list, name: str):
-    """Appends the block's wall and compile seconds (JAX tracing, lowering and XLA) to ``parts``:
-    where a report's time goes, in its own report.json and README."""
+# The report's computing parts (the five cases, each example's sweeps and certified designs) are
+# independent, so they run side by side in threads: XLA compiles one program on about 1.3 of the
+# 2 cores, and from an empty cache the parts are mostly compiling. From an empty store and cache
+# on the 2-core box (12-18; the tables and figures the same to the byte each time): computing
+# took 309 s one at a time, 228 s two at once, 239 s three and 222 s all five (03:38-04:02, in
+# turns); `python -m fjtune report` 377 s on 8d6f917 and 242 s all at once, back to back (04:21).
+# Figures are drawn in the main thread (matplotlib's pyplot is not thread-safe), each part's as
+# soon as it is in. None: every part at once.
+PARTS_AT_ONCE: int | None = None
+
+
+class _InTurn:
+    """Parts one after another in this thread, each when its result is asked for: the report's
+    order, as without threads."""
+
+    class _Later:
+        def __init__(self, work, args):
+            self.result = functools.partial(work, *args)
+
+    def submit(self, work, *args) -> _Later:
+        return self._Later(work, args)
+
+    def shutdown(self, cancel_futures: bool = False) -> None:
+        pass
+
+
+def _timed(work, *args):
+    """(``work(*args)``, its wall and compile seconds in this thread)."""
     into: dict = {}
     with measured(into, "wall_s", "compile_s"):
-        yield
-    parts.append({"part": name, **into})
+        out = work(*args)
+    return out, into
 
 
 def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CASES,
-                 examples: tuple[str, ...] = EXAMPLES, overrides: tuple[str, ...] = ()) -> dict:
-    """Write the report under ``out``; ``overrides`` go to every composed config (tests: a short t_end)."""
+                 examples: tuple[str, ...] = EXAMPLES, overrides: tuple[str, ...] = (), *,
+                 parts_at_once: int | None = PARTS_AT_ONCE) -> dict:
+    """Write the report under ``out``; ``overrides`` go to every composed config (tests: a short
+    t_end). ``parts_at_once``: how many computing parts run side by side (threads; None: all,
+    :data:`PARTS_AT_ONCE`; 1: one after another); the numbers do not depend on it."""
     start = time.perf_counter()
-    tally = {"computed": 0, "reused": 0}
-    parts: list = []
+    store = out / "runs" / "store"
     figdir, tabdir = out / "figures", out / "tables"
-    with _part(parts, "the five cases"):
-        runs = case_runs(cases, overrides)
-        for name, (controller, tr, _) in runs.items():
-            save_figure(paper_panels(tr["t"], tr, f"{name}: {controller} controller"), figdir / f"{name}_panels.png",
-                        dpi=DPI)
-    write_text(tabdir / "cases.csv", csv_text([{"case": n, "controller": c, **m} for n, (c, _, m) in runs.items()]))
-    facts = {"cases": {n: m for n, (_, _, m) in runs.items()}, "examples": {}}
-    for ex in examples:
-        with _part(parts, f"{ex}: sweeps"):
-            studies = example_studies(ex, sizes, overrides, out / "runs" / "store", tally)
+    # part -> (function, arguments): queued in this order, the cases and then the heaviest
+    # example (the last: two_link) first, its certified designs first
+    work = {"the five cases": (case_runs, cases, overrides)}
+    for ex in reversed(examples):
         if sizes.certified:
-            with _part(parts, f"{ex}: certified designs"):
-                studies["certified"] = certified_studies(ex, sizes, overrides, out / "runs" / "store", tally)
-        with _part(parts, f"{ex}: theory columns, figures, tables"):
-            facts["examples"][ex] = example_report(ex, studies, figdir, tabdir)
+            work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store)
+        work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store)
+    tallies = {name: {"computed": 0, "reused": 0} for name, (f, *_) in work.items() if f is not case_runs}
+    timing: dict = {}
+    at_once = len(work) if parts_at_once is None else max(1, min(parts_at_once, len(work)))
+    pool = ThreadPoolExecutor(at_once, thread_name_prefix="report") if at_once > 1 else _InTurn()
+    try:
+        pending = {name: pool.submit(_timed, f, *args, *([tallies[name]] if name in tallies else []))
+                   for name, (f, *args) in work.items()}
+        runs, timing["the five cases"] = pending["the five cases"].result()
+        cases_facts, timing["the five cases: figures, table"] = _timed(cases_report, runs, figdir, tabdir)
+        facts = {"cases": cases_facts, "examples": {}}
+        for ex in examples:
+            studies, timing[f"{ex}: sweeps"] = pending[f"{ex}: sweeps"].result()
+            if sizes.certified:
+                studies["certified"], timing[f"{ex}: certified designs"] = pending[f"{ex}: certified designs"].result()
+            facts["examples"][ex], timing[f"{ex}: theory columns, figures, tables"] = _timed(
+                example_report, ex, studies, figdir, tabdir)
+    finally:  # after an error or an interrupt, parts not started never start (running ones finish)
+        pool.shutdown(cancel_futures=True)
     facts["front"] = front_section(out, figdir)
     facts["seconds"] = time.perf_counter() - start
-    facts["parts"] = parts
-    facts["chunks"] = tally
+    facts["parts"] = [{"part": name, **t} for name, t in timing.items()]
+    facts["parts_at_once"] = at_once
+    facts["chunks"] = {k: sum(t[k] for t in tallies.values()) for k in ("computed", "reused")}
     facts["sizes"] = dataclasses.asdict(sizes)
     facts["overrides"] = list(overrides)
     write_json(out / "report.json", facts)

@@ -99,20 +99,26 @@ def readme(f: dict) -> str:
                   f"median {_g(mc['ub_median'])} rad, p95 {_g(mc['ub_p95'])} rad — measured bounds are small and "
                   f"finite although the theorem certifies nothing here.", ""]
     lines += _front(f.get("front"))
-    lines += _parts(f.get("parts"), f["seconds"])
+    lines += _parts(f.get("parts"), f["seconds"], f.get("parts_at_once", 1))
     return "\n".join(lines)
 
 
-def _parts(parts: list | None, seconds: float) -> list[str]:
+def _parts(parts: list | None, seconds: float, at_once: int) -> list[str]:
     """Where this run's time went: each part's wall time and the compiling inside it."""
     if not parts:
         return []
-    compiling = sum(p["compile_s"] for p in parts)
     rows = [f"| {p['part']} | {p['wall_s']:.0f} | {p['compile_s']:.0f} | {p['cache_hits']} |" for p in parts]
-    return ["## Where the time went", "",
-            f"{seconds:.0f} s in all, {compiling:.0f} s of it compiling (JAX's tracing and lowering and XLA's "
-            "compilation, or a read from the persistent compilation cache, counted as hits); the rest is "
-            "simulating, the theorem check and drawing.", "",
+    what = ("compiling: JAX's tracing and lowering and XLA's compilation, or a read from the persistent "
+            "compilation cache, counted as hits")
+    if at_once > 1:
+        text = (f"{seconds:.0f} s in all. The computing parts (the cases, the sweeps, the certified designs) ran "
+                f"{at_once} at a time, side by side in threads sharing the cores, and each part's figures and tables "
+                f"were drawn as it came in; a part's times are its own thread's wall time (its {what}), so they "
+                "overlap and add up to more than the whole.")
+    else:
+        text = (f"{seconds:.0f} s in all, {sum(p['compile_s'] for p in parts):.0f} s of it {what}; the rest is "
+                "simulating, the theorem check and drawing.")
+    return ["## Where the time went", "", text, "",
             "| part | wall s | compiling s | cache hits |", "| --- | --- | --- | --- |", *rows, ""]
 
 
