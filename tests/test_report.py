@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -156,6 +157,19 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
     header = (one / "tables" / "single_link_scale.csv").read_text().splitlines()[0]
     assert {"certified_tight", "min_ratio_tight", "mu_printed"} <= set(header.split(","))
 
+
+
+def test_a_part_in_another_thread_computes_in_the_callers_precision():
+    """JAX's option contexts are thread-local: a part the report runs in a pool thread enters
+    the caller's jax_enable_x64 (without it, the thread computed in the global precision)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with jax.enable_x64(not jax.config.jax_enable_x64), ThreadPoolExecutor(1) as pool:
+        want = jnp.ones(1).dtype
+        got, timing = pool.submit(report._timed, lambda: jnp.ones(1).dtype, x64=bool(jax.config.jax_enable_x64)).result()
+        bare, _ = pool.submit(report._timed, lambda: jnp.ones(1).dtype).result()
+    assert got == want and bare != want  # the thread's own default is the other precision
+    assert timing["wall_s"] >= timing["compile_s"] >= 0
 
 def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
     """The certified-gains study: the design min_gains_joint finds is certified (checked again

@@ -15,6 +15,7 @@ side in threads (:data:`PARTS_AT_ONCE`), the drawing in the caller's thread.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -23,6 +24,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -345,10 +347,12 @@ class _InTurn:
         pass
 
 
-def _timed(work, *args):
-    """(``work(*args)``, its wall and compile seconds in this thread)."""
+def _timed(work, *args, x64: bool | None = None):
+    """(``work(*args)``, its wall and compile seconds in this thread). ``x64``: the caller's
+    ``jax_enable_x64``, for a part in another thread (JAX's option contexts are thread-local:
+    a thread does not inherit the caller's ``jax.enable_x64``)."""
     into: dict = {}
-    with measured(into, "wall_s", "compile_s"):
+    with measured(into, "wall_s", "compile_s"), (contextlib.nullcontext() if x64 is None else jax.enable_x64(x64)):
         out = work(*args)
     return out, into
 
@@ -374,7 +378,9 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     at_once = len(work) if parts_at_once is None else max(1, min(parts_at_once, len(work)))
     pool = ThreadPoolExecutor(at_once, thread_name_prefix="report") if at_once > 1 else _InTurn()
     try:
-        pending = {name: pool.submit(_timed, f, *args, *([tallies[name]] if name in tallies else []))
+        x64 = bool(jax.config.jax_enable_x64)
+        pending = {name: pool.submit(functools.partial(_timed, x64=x64), f, *args,
+                                     *([tallies[name]] if name in tallies else []))
                    for name, (f, *args) in work.items()}
         runs, timing["the five cases"] = pending["the five cases"].result()
         cases_facts, timing["the five cases: figures, table"] = _timed(cases_report, runs, figdir, tabdir)
