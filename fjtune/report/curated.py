@@ -21,6 +21,7 @@ import functools
 import json
 import os
 import time
+import types
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -336,12 +337,8 @@ class _InTurn:
     """Parts one after another in this thread, each when its result is asked for: the report's
     order, as without threads."""
 
-    class _Later:
-        def __init__(self, work, args):
-            self.result = functools.partial(work, *args)
-
-    def submit(self, work, *args) -> _Later:
-        return self._Later(work, args)
+    def submit(self, work, *args, **kw) -> types.SimpleNamespace:
+        return types.SimpleNamespace(result=functools.partial(work, *args, **kw))
 
     def shutdown(self, cancel_futures: bool = False) -> None:
         pass
@@ -366,22 +363,22 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     start = time.perf_counter()
     store = out / "runs" / "store"
     figdir, tabdir = out / "figures", out / "tables"
-    # part -> (function, arguments): queued in this order, the cases and then the heaviest
-    # example (the last: two_link) first, its certified designs first
+    # part -> (function, arguments; a study's last is its tally of chunks): queued in this
+    # order, the cases and then the heaviest example (the last: two_link) first, its certified
+    # designs first
     work = {"the five cases": (case_runs, cases, overrides)}
     for ex in reversed(examples):
         if sizes.certified:
-            work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store)
-        work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store)
-    tallies = {name: {"computed": 0, "reused": 0} for name, (f, *_) in work.items() if f is not case_runs}
+            work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store,
+                                                {"computed": 0, "reused": 0})
+        work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store, {"computed": 0, "reused": 0})
+    tallies = [w[-1] for name, w in work.items() if name != "the five cases"]
     timing: dict = {}
     at_once = len(work) if parts_at_once is None else max(1, min(parts_at_once, len(work)))
     pool = ThreadPoolExecutor(at_once, thread_name_prefix="report") if at_once > 1 else _InTurn()
     try:
         x64 = bool(jax.config.jax_enable_x64)
-        pending = {name: pool.submit(functools.partial(_timed, x64=x64), f, *args,
-                                     *([tallies[name]] if name in tallies else []))
-                   for name, (f, *args) in work.items()}
+        pending = {name: pool.submit(_timed, *w, x64=x64) for name, w in work.items()}
         runs, timing["the five cases"] = pending["the five cases"].result()
         cases_facts, timing["the five cases: figures, table"] = _timed(cases_report, runs, figdir, tabdir)
         facts = {"cases": cases_facts, "examples": {}}
@@ -397,7 +394,7 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     facts["seconds"] = time.perf_counter() - start
     facts["parts"] = [{"part": name, **t} for name, t in timing.items()]
     facts["parts_at_once"] = at_once
-    facts["chunks"] = {k: sum(t[k] for t in tallies.values()) for k in ("computed", "reused")}
+    facts["chunks"] = {k: sum(t[k] for t in tallies) for k in ("computed", "reused")}
     facts["sizes"] = dataclasses.asdict(sizes)
     facts["overrides"] = list(overrides)
     write_json(out / "report.json", facts)

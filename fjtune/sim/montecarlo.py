@@ -114,13 +114,13 @@ def draw(base: SimParams, mc: Ranges, seed: int, ids: Int[Array, " B"] | np.ndar
         return jax.tree.map(lambda a: jnp.zeros((0,) + np.shape(a)[batched:], np.asarray(a).dtype), base)
     if batched:  # to the host once, not once a block
         base = jax.tree.map(np.asarray, base)
-    parts = []
+    parts = []  # every block dispatched before any is fetched
     for lo in range(0, B, DRAW_BLOCK):
-        take = np.arange(lo, min(lo + DRAW_BLOCK, B))
-        rows = np.concatenate([take, np.full(DRAW_BLOCK - take.size, take[-1])])  # the last block padded
+        rows = np.minimum(np.arange(lo, lo + DRAW_BLOCK), B - 1)  # the last block padded
         part = jax.tree.map(lambda a: a[rows], base) if batched else base
-        parts.append(jax.tree.map(lambda a: np.asarray(a)[: take.size], block(part, ranges, np.uint32(seed), ids[rows])))
-    return jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)  # device arrays, as draw_one's
+        parts.append(block(part, ranges, np.uint32(seed), ids[rows]))
+    # one fetch; device arrays, as draw_one's
+    return jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)[:B]), *jax.device_get(parts))
 
 
 def drawn_numbers(base: SimParams, params: SimParams) -> dict[str, Float[np.ndarray, "B k"]]:
