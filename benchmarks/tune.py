@@ -271,9 +271,13 @@ def main() -> None:
     ap.add_argument("--tradeoff-steps", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gradient", help="tune.gradient of the tune and tradeoff parts (default: the config's)")
-    ap.add_argument("--out", type=Path, default=REPO / "results" / "benchmarks" / "tune.json")
+    ap.add_argument("--out", type=Path, help="the JSON record (default: results/benchmarks/tune.json for every part, "
+                    "tune_PART_....json for some, so a partial run keeps the others' record)")
     ap.add_argument("--one", nargs="*", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.out is None:
+        name = "tune" if set(a.parts) == set(PARTS) else "_".join(["tune", *a.parts])
+        a.out = REPO / "results" / "benchmarks" / f"{name}.json"
     if a.one is not None:
         kind = a.one[0]
         out = (tuning(a) if kind == "tune" else tradeoff(a) if kind == "tradeoff"

@@ -142,6 +142,28 @@ def test_simulate_a_problem_is_simulate_of_its_parts(problem):
         np.testing.assert_array_equal(res.metrics[k], parts.metrics[k], err_msg=k)
 
 
+def test_the_readmes_python_example_runs_and_its_gain_scale_is_gains_scale():
+    """The README's Python block, run as written but over 0.2 s: its comments hold (numpy
+    arrays of 512, the four labels, a step and a margin per member), and its gain scale done by
+    array arithmetic gives members 0 and 511 (scales 0.5 and 2, exact) the numbers to the bit of
+    the config's gains.scale=0.5 and =2, composed and simulated alone: a second path."""
+    text = (REPO / "README.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    assert '"sim.t_end=10"' in code
+    scope: dict = {}
+    exec(code.replace('"sim.t_end=10"', f'"{SHORT}"'), scope)
+    res = scope["res"]
+    for key in ("ultimate_bound", "rms_error", "dt", "step_margin", "status"):
+        assert isinstance(res.metrics[key], np.ndarray) and res.metrics[key].shape == (512,), key
+    assert set(Status.labels(res.metrics["status"])) <= {"ok", "diverged", "non-finite", "unresolved"}
+    assert (res.metrics["dt"] > 0).all() and (res.metrics["dt"] <= scope["problem"].step.dt_max).all()
+    assert np.isfinite(res.metrics["step_margin"]).all()
+    for i, scale in ((0, "0.5"), (511, "2")):
+        alone = fjtune.simulate(fjtune.load("two_link", SHORT, f"gains.scale={scale}"))
+        for key in ("rms_error", "ultimate_bound", "peak_torque", "dt", "status"):
+            np.testing.assert_array_equal(res.metrics[key][i], alone.metrics[key][0], err_msg=(scale, key))
+
+
 def test_simulate_keywords_override_the_problem(problem):
     shorter = dataclasses.replace(problem.settings, t_end=0.1)
     batch = problem.batch(2)
