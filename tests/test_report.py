@@ -158,7 +158,6 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
     assert {"certified_tight", "min_ratio_tight", "mu_printed"} <= set(header.split(","))
 
 
-
 def test_a_part_in_another_thread_computes_in_the_callers_precision():
     """JAX's option contexts are thread-local: a part the report runs in a pool thread enters
     the caller's jax_enable_x64 (without it, the thread computed in the global precision)."""
@@ -170,6 +169,7 @@ def test_a_part_in_another_thread_computes_in_the_callers_precision():
         bare, _ = pool.submit(report._timed, lambda: jnp.ones(1).dtype).result()
     assert got == want and bare != want  # the thread's own default is the other precision
     assert timing["wall_s"] >= timing["compile_s"] >= 0
+
 
 def test_certified_path_puts_mu_beside_a_measured_bound(tmp_path):
     """The certified-gains study: the design min_gains_joint finds is certified (checked again

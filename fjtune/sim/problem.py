@@ -103,8 +103,9 @@ class StepSettings:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Span:
-    """The run's extent as data, so that runs differing only in their length, measuring window
-    or threshold share one compiled program (Python floats: they take the run's precision)."""
+    """The run's step and extent as data, so that runs differing only in their step (with the
+    same buffer length), length, measuring window or threshold share one compiled program
+    (Python floats: they take the run's precision)."""
 
     dt: Float[Array, ""]  # the step [s]
     n_steps: Int[Array, ""]

@@ -158,6 +158,10 @@ class Engine:
         s = self.at(dt) if per_device is None else self.program_settings(dt, per_device)
         return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller]), s)
 
+    def launch_stepper(self, dt: float, chunk: SimParams, devices: int) -> Stepper:
+        """The step of a launch of ``chunk`` (one of :meth:`_chunks`) split over ``devices``."""
+        return self.stepper(dt, per_device=batch_size(chunk) // devices)
+
     def _chunks(self, params: SimParams, s: SimSettings, save: bool, devices: int | None = None, *,
                 at_least: int = shard.WIDE_PER_DEVICE):
         """(members in order, [(real members, chunk, shared delays)]): members ordered by their
@@ -215,7 +219,7 @@ class Engine:
         s = self.at(dt)
         stride = s.save_stride if save else 0
         order, chunks = self._chunks(params, s, save, None if device is None else 1)
-        st = self.stepper(dt, per_device=batch_size(chunks[0][1]) // (1 if device is not None else jax.device_count()))
+        st = self.launch_stepper(dt, chunks[0][1], 1 if device is not None else jax.device_count())
         if self.progress and len(chunks) > 1:
             from tqdm.auto import tqdm
 

@@ -24,7 +24,7 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
-from ..sim.problem import SimParams, SimSettings, batch_size
+from ..sim.problem import SimParams, SimSettings
 from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
 
@@ -125,7 +125,7 @@ def sensitivity_fn(robot: Robot, controller: str, settings: SimSettings, params:
     # core of this box 256 members' sensitivities took 3.3x the time of 128, 2.5 s against 0.75 s).
     dt = settings.dt if dt is None else dt
     order, parts = engine._chunks(params, engine.at(dt), False, at_least=shard.MIN_PER_DEVICE)
-    stepper = engine.stepper(dt, per_device=batch_size(parts[0][1]) // jax.device_count())
+    stepper = engine.launch_stepper(dt, parts[0][1], jax.device_count())
     inverse = np.argsort(order)
     chunks = []
     for m, c, shared in parts:
