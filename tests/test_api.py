@@ -116,7 +116,6 @@ def problem():
     return fjtune.load("two_link", SHORT)
 
 
-
 def test_load_from_several_threads_at_once_gives_each_its_own_config():
     """Hydra composes through process-global singletons; threads (the report's parts side by
     side) load at the same time and each gets the config it asked for, as loaded alone."""
@@ -132,6 +131,7 @@ def test_load_from_several_threads_at_once_gives_each_its_own_config():
                 assert list(pool.map(lambda a: fjtune.load(*a).config, asks)) == alone
     finally:
         sys.setswitchinterval(switch)
+
 
 def test_simulate_a_problem_is_simulate_of_its_parts(problem):
     res = fjtune.simulate(problem)

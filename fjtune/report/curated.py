@@ -363,16 +363,19 @@ def build_report(out: Path, sizes: Sizes = Sizes(), cases: tuple[str, ...] = CAS
     start = time.perf_counter()
     store = out / "runs" / "store"
     figdir, tabdir = out / "figures", out / "tables"
-    # part -> (function, arguments; a study's last is its tally of chunks): queued in this
-    # order, the cases and then the heaviest example (the last: two_link) first, its certified
-    # designs first
+    tallies: list[dict] = []  # each study's chunks computed and reused, its own (parts run at once)
+
+    def tally() -> dict:
+        tallies.append({"computed": 0, "reused": 0})
+        return tallies[-1]
+
+    # part -> (function, arguments): queued in this order, the cases and then the heaviest
+    # example (the last: two_link) first, its certified designs first
     work = {"the five cases": (case_runs, cases, overrides)}
     for ex in reversed(examples):
         if sizes.certified:
-            work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store,
-                                                {"computed": 0, "reused": 0})
-        work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store, {"computed": 0, "reused": 0})
-    tallies = [w[-1] for name, w in work.items() if name != "the five cases"]
+            work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store, tally())
+        work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store, tally())
     timing: dict = {}
     at_once = len(work) if parts_at_once is None else max(1, min(parts_at_once, len(work)))
     pool = ThreadPoolExecutor(at_once, thread_name_prefix="report") if at_once > 1 else _InTurn()
