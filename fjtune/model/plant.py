@@ -14,6 +14,12 @@ symbols, so property P2 (M' - 2C skew-symmetric at fixed theta) holds by constru
 Disturbances are split into a smooth part and switching signals: ``d1(x, s1, s2, sw, coef)``
 takes the signs of the link and actuator velocities and the square wave as explicit inputs and
 must be affine in them. The integrator uses this to place each switch inside its step.
+
+Joint friction that opposes the motion (:class:`Friction`) is not a switching input: a Coulomb
+term -Fc sgn(v) makes its surface attract (the joint sticks), which the switch placement cannot
+follow and a fixed step chatters across. It enters the smooth part of eqs. (1)-(2) as
+-Fc tanh(v / width) - Fv v, a function of the state and theta whose stiffness (Fc / width at
+rest) the step control sees in the Jacobian like any other.
 """
 
 from __future__ import annotations
@@ -51,6 +57,25 @@ class PlantParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class Friction:
+    """Joint friction on the link side (``link``) and the motor side (``motor``), each None or
+    ``theta -> (3, n, *batch)``: Coulomb Fc, viscous Fv and the smoothing width w (a velocity).
+
+    The friction torque of a joint moving at v is Fc tanh(v / w) + Fv v; it opposes the motion,
+    so it is subtracted from d1 (link) and d2 (motor). It is the plant's own physics, so the
+    disturbance scale does not multiply it; its numbers are parameters (perturbed like any).
+    """
+
+    link: Callable[[Array], Array] | None = None
+    motor: Callable[[Array], Array] | None = None
+
+    @staticmethod
+    def torque(coef, v):
+        """Fc tanh(v / w) + Fv v of one side's coefficients (3, n, ...) at velocities v (n, ...)."""
+        return coef[0] * jnp.tanh(v / coef[2]) + coef[1] * v
+
+
+@dataclasses.dataclass(frozen=True)
 class Plant:
     """Structure of an n-link flexible-joint robot: functions only, hashable, static under jit.
 
@@ -58,6 +83,7 @@ class Plant:
     ``damping`` map theta to the diagonals of K, J, B. ``h1(q1, q1d)`` and
     ``h2(q1, q1d, q2, q2d)`` take delayed states. ``d1``, ``d2`` take
     ``(q1d, q2d, s1, s2, sw, coef)``: velocities, velocity signs, square wave, coefficients.
+    ``friction``: :class:`Friction` (smooth, in theta) or None.
     """
 
     n: int
@@ -72,6 +98,7 @@ class Plant:
     d1: Callable[..., Vector]
     d2: Callable[..., Vector]
     square_wave_freq: float = 2.0  # sw = sgn(sin(w t)); switches at t = k pi / w
+    friction: Friction | None = None  # joint friction opposing the motion (None: none)
 
     # -- parameters -------------------------------------------------------------------------
     def theta(self, t, p: PlantParams) -> Array:
@@ -134,6 +161,11 @@ class Plant:
         spring = K * (q2 - q1)
         d1 = s_d * self.d1(q1d, q2d, s1, s2, sw, p.dist_coef)
         d2 = s_d * self.d2(q1d, q2d, s1, s2, sw, p.dist_coef)
+        if self.friction is not None:
+            if self.friction.link is not None:
+                d1 = d1 - Friction.torque(self.friction.link(th), q1d)
+            if self.friction.motor is not None:
+                d2 = d2 - Friction.torque(self.friction.motor(th), q2d)
         q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
         q2dd = (self.saturate(u, p) + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)  # (2)
         return q1dd, q2dd

@@ -30,7 +30,7 @@ from ..errors import FjtuneError
 from ..io import shipped
 from ..runtime import float64_scope
 from .expr import Expr, affine_in, parse
-from .plant import Plant
+from .plant import Friction, Plant
 from .robots import Robot
 
 TOP_KEYS = (
@@ -42,6 +42,7 @@ TOP_KEYS = (
     "links",
     "delayed",
     "disturbance",
+    "friction",
     "square_wave_freq",
     "workspace",
     "h_bounds",
@@ -49,6 +50,8 @@ TOP_KEYS = (
 )
 PARAM_KEYS = ("nominal", "amp", "freq", "phase")
 JOINT_KEYS = ("stiffness", "motor_inertia", "damping")
+FRICTION_SIDES = ("link", "motor")  # on q1' (eq. 1) and on the motor's q2' (eq. 2)
+FRICTION_KEYS = ("coulomb", "viscous", "width")  # Fc tanh(v / width) + Fv v
 B_NAMES = ("B11", "B12", "B21", "B22", "B23", "B24")  # the A6 bound functions, in HBounds' order
 _NAME = re.compile(r"[a-z0-9_]+")
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
@@ -348,6 +351,8 @@ def _robot(spec: _Spec, path: str) -> Robot:
                 )
         ds.append(es)
 
+    friction = _friction_exprs(spec, d.get("friction"), n, P)
+
     sw_freq = spec.number("square_wave_freq", d.get("square_wave_freq", 2.0), positive=True)
 
     workspace = d.get("workspace")
@@ -406,6 +411,7 @@ def _robot(spec: _Spec, path: str) -> Robot:
             d1=_dist_fn(ds[0], qds, thds, C),
             d2=_dist_fn(ds[1], qds, thds, C),
             square_wave_freq=sw_freq,
+            friction=_friction_fn(friction, bind),
         )
 
     def numeric(fixed, pl):
@@ -422,12 +428,16 @@ def _robot(spec: _Spec, path: str) -> Robot:
             "stiffness": _joint_fn(K, bind, NUMPY),
             "actuator_inertia": _joint_fn(J, bind, NUMPY),
             "damping": _joint_fn(B, bind, NUMPY),
+            "friction": _friction_fn(friction, bind, NUMPY),
         }
 
     pl = plant({})
     theta0 = tuple(nominal)
     link_key = "links.chain" if chain else "links.inertia"
-    _check_nominal(spec, numeric({}, pl), np.asarray(theta0), ws, link_key, "")
+    fns = numeric({}, pl)
+    _check_nominal(spec, fns, np.asarray(theta0), ws, link_key, "")
+    _check_friction(spec, fns["friction"], np.asarray(theta0))
+    _refuse_sticking_signs(spec, ds, qds, thds, dict(zip(coef_names, coefs)), fns, theta0, ws)
     ctrl, ctrl_theta0 = None, None
     if overrides:
         ctrl = plant(overrides)
@@ -570,6 +580,101 @@ def _dist_fn(exprs, qds, thds, coef_index):
         return JAX.stack([e(env) for e in exprs], shape, jnp.result_type(q1d, q2d))
 
     return dist
+
+
+def _friction_exprs(spec: _Spec, fr, n: int, P) -> dict[str, list[list[Expr]]]:
+    """``friction``: per side, the expressions [coulomb, viscous, width] (n each; viscous and
+    coulomb default to 0, a width is required with a Coulomb term)."""
+    if fr is None:
+        return {}
+    spec.keys("friction", fr, FRICTION_SIDES)
+    if not fr:
+        spec.fail("friction", fr, "give link and/or motor: {coulomb, viscous, width}")
+    where = "friction may use the parameters"
+    out = {}
+    for side in FRICTION_SIDES:
+        if side not in fr:
+            continue
+        f = spec.keys(f"friction.{side}", fr[side], FRICTION_KEYS)
+        if "coulomb" in f and "width" not in f:
+            spec.fail(
+                f"friction.{side}.width",
+                None,
+                "missing: the velocity scale (rad/s) of the smooth Coulomb term coulomb * tanh(v / width)",
+            )
+        defaults = {"coulomb": [0.0] * n, "viscous": [0.0] * n, "width": [1.0] * n}
+        out[side] = [spec.exprs(f"friction.{side}.{k}", f.get(k, defaults[k]), n, P, where) for k in FRICTION_KEYS]
+    return out
+
+
+def _friction_fn(friction, bind, be=JAX) -> Friction | None:
+    """The plant's :class:`Friction` of :func:`_friction_exprs`' expressions (None if none)."""
+    if not friction:
+        return None
+
+    def side(exprs):
+        if exprs is None:
+            return None
+        fns = [_joint_fn(e, bind, be) for e in exprs]
+        return lambda theta: be.xp.stack([f(theta) for f in fns])
+
+    return Friction(link=side(friction.get("link")), motor=side(friction.get("motor")))
+
+
+def _check_friction(spec: _Spec, friction: Friction | None, theta0) -> None:
+    """Coulomb and viscous coefficients >= 0 and widths > 0 (finite) at the nominal parameters."""
+    if friction is None:
+        return
+    for side in FRICTION_SIDES:
+        fn = getattr(friction, side)
+        if fn is None:
+            continue
+        with np.errstate(all="ignore"):
+            v = np.asarray(fn(np.asarray(theta0, float)), float)
+        for r, (k, need) in enumerate(zip(FRICTION_KEYS, (">= 0", ">= 0", "> 0"))):
+            ok = np.isfinite(v[r]) & ((v[r] > 0) if k == "width" else (v[r] >= 0))
+            if not ok.all():
+                i = int(np.flatnonzero(~ok)[0])
+                spec.fail(
+                    f"friction.{side}.{k}[{i}]", float(v[r][i]), f"must be finite and {need} at the nominal parameters"
+                )
+
+
+def _refuse_sticking_signs(spec: _Spec, ds, qds, thds, coefs, fns, theta0, ws) -> None:
+    """Refuse a sign(qd_j) or sign(thd_j) term of d1, d2 that opposes joint j's motion at rest.
+
+    Such a surface attracts (the joint sticks): the switch placement handles only surfaces
+    crossed transversally, and a fixed step chatters across this one. At rest (velocities and
+    sw 0) the jump of q_j'' that sign(qd_j) makes is (M^-1 c)_j, c the column of its
+    coefficients in d1 (checked over the workspace sample at the nominal parameters); that of
+    thd_j'' is d2[j]'s coefficient over J_j > 0."""
+    names = [f"sign({v})" for v in qds + thds]
+
+    def value(e: Expr, on: str | None) -> float:
+        env = {**dict.fromkeys(qds + thds + ["sw"], 0.0), **coefs, **dict.fromkeys(names, 0.0)}
+        if on is not None:
+            env[on] = 1.0
+        return float(np.asarray(e.np_fn({k: v for k, v in env.items() if k in e.names}), float))
+
+    def coefficients(es, sign: str):
+        return np.array([value(e, sign) - value(e, None) if sign in e.names else 0.0 for e in es])
+
+    advice = (
+        "opposes the motion (friction: the joint sticks, which the switch placement cannot follow); "
+        "give it as friction.{} (smooth, docs/robots.md)"
+    )
+    d1, d2 = ds
+    if d1 is not None and any(nm in e.names for e in d1 for nm in names):
+        qs = workspace_sample(ws)
+        Minv = np.linalg.inv(np.moveaxis(np.asarray(fns["inertia"](qs.T, np.asarray(theta0, float)), float), -1, 0))
+        for j, v in enumerate(qds):
+            c = coefficients(d1, f"sign({v})")
+            if np.any(c) and np.min(Minv[:, j, :] @ c) < 0:
+                spec.fail(f"disturbance.d1[{j}]", d1[j].text, f"sign({v}) " + advice.format("link"))
+    if d2 is not None:
+        for j, v in enumerate(thds):
+            if coefficients(d2, f"sign({v})")[j] < 0:
+                spec.fail(f"disturbance.d2[{j}]", d2[j].text, f"sign({v}) " + advice.format("motor"))
 
 
 def _range_fn(e: Expr):
