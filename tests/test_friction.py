@@ -229,3 +229,20 @@ def test_a_sign_term_opposing_the_motion_is_refused():
         "disturbance": {"coefficients": {}, "d1": ["0", "sign(qd1)"], "d2": ["0", "0"]},
     }
     refused(two, "robot[two].disturbance.d1[0]", "opposes the motion")  # (M^-1)_01 < 0
+
+
+def test_the_theorems_disturbance_bounds_include_the_friction():
+    """|d| <= a |q'| + c must hold with friction: Fv joins the motor row's q2' column and the
+    largest Fc over the time grid (here 1 + 0.2 from its perturbation) its constant."""
+    from fjtune.theory.bounds import _friction_bounds
+
+    s = mass_spec()
+    s["parameters"]["Fc"] = {"nominal": FC, "amp": 0.2, "freq": 1.0}
+    s["friction"]["motor"]["viscous"] = [0.05]
+    r = robot_from_spec(s)
+    p = r.plant_params()
+    theta = r.plant.theta(jnp.linspace(0.0, 2 * math.pi, 65)[:, None], p)  # (T, p)
+    rows = np.asarray(_friction_bounds(r.plant, theta))
+    np.testing.assert_allclose(rows, [[0.0, 0.0, 0.0], [0.0, 0.05, FC + 0.2]], atol=1e-12)
+    v = np.linspace(-1, 1, 201)
+    assert np.all(np.abs((FC + 0.2) * np.tanh(v / 1e-3) + 0.05 * v) <= rows[1, 1] * np.abs(v) + rows[1, 2] + 1e-15)

@@ -282,6 +282,20 @@ def _disturbance_bounds(plant: Plant, coef, s_d) -> Float[Array, "2 3"]:
     return s_d * jnp.stack([row(plant.d1), row(plant.d2)])
 
 
+def _friction_bounds(plant: Plant, theta) -> Float[Array, "2 3"]:
+    """The friction's share of :func:`_disturbance_bounds`' rows over the parameters ``theta``
+    (T, p) of the time grid: |Fc tanh(v / w) + Fv v| <= Fc + Fv |v| per joint, so the link
+    side adds max Fv to the q1' column and max ||Fc|| to the constant, the motor side likewise."""
+    rows = []
+    for side, col in ((plant.friction.link, 0), (plant.friction.motor, 1)):  # type: ignore[union-attr]  # called with friction
+        row = jnp.zeros(3, theta.dtype)
+        if side is not None:
+            c = jnp.abs(jax.vmap(side)(theta))  # (T, 3, n): Fc, Fv, width
+            row = row.at[col].set(c[:, 1].max()).at[2].set(jnp.linalg.norm(c[:, 0], axis=-1).max())
+        rows.append(row)
+    return jnp.stack(rows)
+
+
 def compute_bounds(
     robot: Robot,
     params: SimParams,
@@ -360,6 +374,9 @@ def _compute_bounds(plant: Plant, hb: HBounds, params: SimParams, tau_bar, ts, q
         c7=norm(q2 - K0i(r0.F0)),
         c8=norm(eta20 - K0i(r0.F0_d)),
     )
+    dist = _disturbance_bounds(plant, p.dist_coef, p.scales[2])
+    if plant.friction is not None:
+        dist = dist + _friction_bounds(plant, theta)
     return Bounds(
         plant=plant_b,
         reference=reference_b,
@@ -372,7 +389,7 @@ def _compute_bounds(plant: Plant, hb: HBounds, params: SimParams, tau_bar, ts, q
         x0_norms=jnp.stack([norm(q1), norm(q1d), norm(q2), norm(q2d)]),
         tau_bar=tau_bar,
         s_h=p.scales[1],
-        dist=_disturbance_bounds(plant, p.dist_coef, p.scales[2]),
+        dist=dist,
         qr_sq=vnorm(rs.qr) ** 2,
         qr_d=vnorm(rs.qr_d),
         qr_dd=vnorm(qr_dd),
