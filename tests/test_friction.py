@@ -246,3 +246,19 @@ def test_the_theorems_disturbance_bounds_include_the_friction():
     np.testing.assert_allclose(rows, [[0.0, 0.0, 0.0], [0.0, 0.05, FC + 0.2]], atol=1e-12)
     v = np.linspace(-1, 1, 201)
     assert np.all(np.abs((FC + 0.2) * np.tanh(v / 1e-3) + 0.05 * v) <= rows[1, 1] * np.abs(v) + rows[1, 2] + 1e-15)
+
+
+def test_a_monte_carlo_box_that_makes_the_friction_negative_is_refused():
+    """Fc = 1 + 0.2 sin(t) reaches 1 - 0.2 X for the largest amplitude factor X: valid iff X <= 5."""
+    from types import SimpleNamespace
+
+    from fjtune.sim.uncertainty import check_valid
+
+    s = mass_spec()
+    s["parameters"]["Fc"] = {"nominal": FC, "amp": 0.2, "freq": 1.0}
+    r = robot_from_spec(s)
+    base = SimpleNamespace(plant=r.plant_params())
+    check_valid(r, base, SimpleNamespace(amp_factor=[0.5, 4.9]))
+    with pytest.raises(FjtuneError) as e:
+        check_valid(r, base, SimpleNamespace(amp_factor=[0.5, 5.1]))
+    assert e.value.key == "montecarlo.amp_factor" and "friction.motor" in str(e.value) and "-0.02" in str(e.value)

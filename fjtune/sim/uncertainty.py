@@ -190,3 +190,18 @@ def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montec
         raise FjtuneError(key, list(mc.amp_factor), f"{allowed}; J{j + 1} = {J[j, c]:.3g} at a corner of the box")
     if np.any(eig <= 0):
         raise FjtuneError(key, list(mc.amp_factor), f"{allowed}; M has eigenvalue {eig.min():.3g} at a corner")
+    friction = robot.plant.friction
+    sides = [] if friction is None else [(k, getattr(friction, k)) for k in ("link", "motor")]
+    for side, fn in sides:
+        if fn is None:
+            continue
+        fc = np.asarray(fn(jnp.asarray(thetas.T)))  # (3, n, corners): Fc, Fv, width
+        bad = (fc[:2] < 0).any(axis=(0, 1)) | (fc[2] <= 0).any(axis=0)
+        if bad.any():
+            raise FjtuneError(
+                key,
+                list(mc.amp_factor),
+                f"the box must keep friction.{side}'s coulomb and viscous >= 0 and its width > 0 wherever the "
+                f"perturbations reach; (coulomb, viscous, width) per joint at a corner: "
+                f"{np.round(fc[:, :, int(np.argmax(bad))].T, 6).tolist()}",
+            )
