@@ -262,3 +262,14 @@ def test_a_monte_carlo_box_that_makes_the_friction_negative_is_refused():
     with pytest.raises(FjtuneError) as e:
         check_valid(r, base, SimpleNamespace(amp_factor=[0.5, 5.1]))
     assert e.value.key == "montecarlo.amp_factor" and "friction.motor" in str(e.value) and "-0.02" in str(e.value)
+
+
+def test_the_example_bench_loads_with_friction_on_both_sides():
+    from pathlib import Path
+
+    from fjtune.model.spec import load_robot
+
+    r = load_robot(str(Path(__file__).resolve().parent.parent / "docs" / "examples" / "friction_bench.yaml"))
+    th = jnp.asarray(r.theta0)
+    np.testing.assert_allclose(np.asarray(r.plant.friction.motor(th)), [[0.01], [0.0], [1e-3]])
+    np.testing.assert_allclose(np.asarray(r.plant.friction.link(th)), [[0.002], [0.0], [1e-3]])
