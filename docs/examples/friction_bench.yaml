@@ -27,3 +27,5 @@ links:
 friction:                        # f = coulomb * tanh(v / width) + viscous * v, against the motion
   motor: {coulomb: [Fcm], width: [vs]}
   link: {coulomb: [Fcl], viscous: [0.0], width: [vs]}
+# no delayed terms (H1 = H2 = 0), so the A6 bounds are 0 and `check` can evaluate Theorem 3.1
+h_bounds: {B11: "0", B12: "0", B21: "0", B22: "0", B23: "0", B24: "0"}
