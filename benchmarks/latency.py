@@ -2,13 +2,15 @@
 empty compilation cache (cold) and again with the cache it left (warm).
 
     python benchmarks/latency.py [--jobs simulate sweep48 tune worst api1] [--repeat 1]
-                                 [--profile] [--out results/benchmarks/latency.json]
+                                 [--profile] [--baseline VAR=VALUE] [--out results/benchmarks/latency.json]
 
 Each job is a fresh ``python -m fjtune ...`` process (``api1``: one trajectory through the
 Python API, warm, best of five calls, in a process of its own). Cold runs get a new empty
 JAX_COMPILATION_CACHE_DIR; the warm run reuses it. ``--profile`` runs the cold job once more
 with JAX_LOG_COMPILES=1 and sums, per compiled program, the time JAX logged for tracing,
-lowering and XLA's compilation (what a cold job's time is made of).
+lowering and XLA's compilation (what a cold job's time is made of). ``--baseline
+FJTUNE_TRACE_CACHE=0`` runs every job also with that environment variable set, in turn with
+the plain run, so that both are measured on the same machine in the same minutes.
 """
 
 from __future__ import annotations
@@ -79,13 +81,13 @@ def _profile(stderr: str) -> dict:
     return {k: dict(v) for k, v in sorted(out.items(), key=lambda kv: -sum(kv[1].values()))}
 
 
-def job(name: str, repeat: int, profile: bool) -> dict:
+def job(name: str, repeat: int, profile: bool, extra: dict | None = None) -> dict:
     rows = []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             cache, out = Path(tmp) / "cache", Path(tmp) / "out"
             if name == "api1":
-                env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache))
+                env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache), **(extra or {}))
                 for label in ("cold", "warm"):
                     t0 = time.perf_counter()
                     p = subprocess.run(
@@ -99,14 +101,15 @@ def job(name: str, repeat: int, profile: bool) -> dict:
                         }
                     )
                 continue
-            cold, _ = _run(JOBS[name], cache, out / "cold")
-            warm, _ = _run(JOBS[name], cache, out / "warm")
+            cold, _ = _run(JOBS[name], cache, out / "cold", extra)
+            warm, _ = _run(JOBS[name], cache, out / "warm", extra)
             row = {"cold_s": cold, "warm_s": warm}
             if profile:
                 _, err = _run(JOBS[name], Path(tmp) / "cache2", out / "profiled", {"JAX_LOG_COMPILES": "1"})
                 row["programs"] = _profile(err)
             rows.append(row)
-    return {"job": name, "command": "python -m fjtune " + " ".join(JOBS.get(name, ["(python API)"])), "runs": rows}
+    command = "python -m fjtune " + " ".join(JOBS.get(name, ["(python API)"]))
+    return {"job": name, "command": command, "env": extra or {}, "runs": rows}
 
 
 def main() -> None:
@@ -115,19 +118,25 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--baseline", default=None, help="VAR=VALUE: also run every job with this variable set")
     a = ap.parse_args()
+    variants: list[dict | None] = [None]
+    if a.baseline:
+        var, _, value = a.baseline.partition("=")
+        variants = [{var: value}, None]
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     results = []
-    for name in a.jobs:
-        r = job(name, a.repeat, a.profile)
+    for name, extra in ((n, v) for n in a.jobs for v in variants):
+        r = job(name, a.repeat, a.profile, extra)
         results.append(r)
+        label = name + "".join(f" {k}={v}" for k, v in (extra or {}).items())
         for row in r["runs"]:
             if name == "api1":
                 print(
-                    f"{name:9s} {row['run']}: process {row['process_s']:.1f} s, one trajectory {row['trajectory_ms']:.1f} ms"
+                    f"{label:9s} {row['run']}: process {row['process_s']:.1f} s, one trajectory {row['trajectory_ms']:.1f} ms"
                 )
             else:
-                print(f"{name:9s} cold {row['cold_s']:6.1f} s   warm {row['warm_s']:6.1f} s")
+                print(f"{label:9s} cold {row['cold_s']:6.1f} s   warm {row['warm_s']:6.1f} s")
             for prog, phases in row.get("programs", {}).items():
                 print(f"    {prog:40s} " + "  ".join(f"{k} {v:.2f} s" for k, v in phases.items()))
     if a.out:

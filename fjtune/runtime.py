@@ -10,8 +10,12 @@ never calls it gets JAX's own defaults (one CPU device, float32 unless asked, no
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
+import hashlib
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 from .errors import FjtuneError
@@ -218,3 +222,69 @@ def release_programs_if_crowded(share: float = 1 / 3) -> bool:
     jax.clear_caches()
     gc.collect()
     return True
+
+
+# ---- stable keys of a program's static parts, the same in every process ----------------------
+# The engine's programs are keyed by their static parts (the robot's functions, the settings)
+# and the shapes of their inputs; a key that is the same in another process lets that process
+# load a traced program instead of tracing it again (fjtune.sim.compiler's trace cache).
+
+
+class Uncacheable(Exception):
+    """A static part with no stable key (a function built in Python, not from a spec)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Keyed:
+    """A function with a key that names what it computes in every process: a robot spec's
+    functions carry the hash of the spec's data and their role. Calls go to ``fn``."""
+
+    fn: Callable
+    key: str
+
+    def __call__(self, *args, **kwargs):
+        return self.fn(*args, **kwargs)
+
+
+def stable_key(obj) -> str:
+    """A text that is equal for equal static parts in any process, or :class:`Uncacheable`.
+    Numbers, strings, containers, numpy arrays and dtypes, classes, enums, :class:`Keyed`
+    functions and dataclasses made of those have one; other functions and objects have not."""
+    import enum
+
+    import numpy as np
+
+    if obj is None or isinstance(obj, (bool, int, str, bytes)):
+        return repr(obj)
+    if isinstance(obj, float):
+        return obj.hex()
+    if isinstance(obj, Keyed):
+        return f"Keyed({obj.key})"
+    if isinstance(obj, enum.Enum):
+        return f"{type(obj).__qualname__}.{obj.name}"
+    if isinstance(obj, type):
+        return f"<{obj.__module__}.{obj.__qualname__}>"
+    if isinstance(obj, np.dtype):
+        return f"dtype({obj.str})"
+    if isinstance(obj, np.ndarray):
+        return f"ndarray({obj.dtype.str},{obj.shape},{hashlib.sha256(np.ascontiguousarray(obj).tobytes()).hexdigest()})"
+    if isinstance(obj, np.generic):
+        return f"{type(obj).__name__}({obj!r})"
+    if isinstance(obj, (tuple, list)):
+        return f"{type(obj).__name__}({','.join(stable_key(x) for x in obj)})"
+    if isinstance(obj, dict):
+        return f"dict({','.join(stable_key(k) + ':' + stable_key(v) for k, v in obj.items())})"
+    if dataclasses.is_dataclass(obj):
+        fields = ",".join(f"{f.name}={stable_key(getattr(obj, f.name))}" for f in dataclasses.fields(obj))
+        return f"{type(obj).__module__}.{type(obj).__qualname__}({fields})"
+    raise Uncacheable(f"{type(obj).__qualname__} has no stable key")
+
+
+@functools.cache
+def source_digest() -> str:
+    """The hash of fjtune's own Python sources: a traced program is only reused by the same code."""
+    h = hashlib.sha256()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        h.update(str(path.relative_to(PACKAGE)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()

@@ -95,7 +95,8 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
     threshold share one compiled start program (the times along the run and the stepper's span
     are data), and its stable steps are those of the start Jacobians at each run's own times
     (computed here on the two members alone, on one device, by a plain jit: see the next test)."""
-    from fjtune.sim.simulate import _held_jacobian, _reference_rows, _start_points
+    from fjtune.sim import compiler
+    from fjtune.sim.simulate import _reference_rows
 
     base = fjtune.load("two_link", "sim.t_end=0.2")
     params = stack([base.params, base.params.replace(gains=base.params.gains * 3)])
@@ -105,7 +106,7 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
         q = fjtune.load("two_link", "sim.t_end=0.2", *extra)
         eng = Engine(q.robot, q.controller, q.settings)
         got = eng.start_stiffness(params, 3)
-        sizes.append(_start_points._cache_size() + _held_jacobian._cache_size())
+        sizes.append(compiler.compiled()["start_points"] + compiler.compiled()["jacobian"])
         st = eng.stepper(q.settings.dt)
         times = np.linspace(0.0, q.settings.t_end, 4)[1:]
         jac = np.asarray(forward.start_jacobians(st, params, rows, idx, times))  # another jit's cache

@@ -12,7 +12,10 @@ parameters, a stiffness or motor inertia <= 0).
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import itertools
+import json
 import keyword
 import math
 import re
@@ -28,7 +31,7 @@ import numpy as np
 from .. import fusion
 from ..errors import FjtuneError
 from ..io import shipped
-from ..runtime import float64_scope
+from ..runtime import Keyed, float64_scope
 from .expr import Expr, affine_in, parse
 from .plant import Plant
 from .robots import Robot
@@ -393,7 +396,7 @@ def _robot(spec: _Spec, path: str) -> Robot:
             if chain
             else (_matrix_fn(M, qs, bind), _vector_fn(G, qs, bind))
         )
-        return Plant(
+        pl = Plant(
             n=n,
             param_names=tuple(pnames),
             inertia=inertia,
@@ -407,6 +410,7 @@ def _robot(spec: _Spec, path: str) -> Robot:
             d2=_dist_fn(ds[1], qds, thds, C),
             square_wave_freq=sw_freq,
         )
+        return _keyed(pl, f"{_data_hash(spec.data)}:{sorted(fixed.items())!r}")
 
     def numeric(fixed, pl):
         """The functions the checks evaluate, in numpy (a chain's in one compiled JAX program)."""
@@ -507,6 +511,20 @@ JAX, NUMPY = _Backend(jnp, False), _Backend(np, True)
 def _state_env(names_used, groups):
     """{q1: q[0], ...} for the names used, from (names, array) pairs."""
     return {nm: arr[i] for names, arr in groups for i, nm in enumerate(names) if nm in names_used}
+
+
+def _data_hash(data) -> str:
+    """The hash of a spec's data (YAML's plain values), the same in every process."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=repr).encode()).hexdigest()
+
+
+def _keyed(plant: Plant, key: str) -> Plant:
+    """The plant with each function named by ``key`` and its role: the engine's trace cache
+    knows a spec's functions across processes by their spec, not by their identity."""
+    fns: dict = {
+        f.name: Keyed(v, f"{key}:{f.name}") for f in dataclasses.fields(plant) if callable(v := getattr(plant, f.name))
+    }
+    return dataclasses.replace(plant, **fns)
 
 
 def _matrix_fn(M, qs, bind, be=JAX):

@@ -27,16 +27,22 @@ Running each while loop whole, as one function rather than kernel by kernel, is 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
+import hashlib
+import inspect
 import math
+import os
+import pickle
 import sys
 import threading
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable
+from pathlib import Path
 
 import jax
-from jax import monitoring
+from jax import export, monitoring
+
+from .. import runtime
 
 OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 QUICK_OPTIONS = {**OPTIONS, "xla_backend_optimization_level": 1}
@@ -129,25 +135,180 @@ class Announced:
             return self._jitted(*args, **kwargs)
 
 
-@dataclasses.dataclass(frozen=True)
 class Program:
     """One engine program compiled at two efforts, chosen per call by the launch's work
     (member-steps): ``quick`` below :data:`QUICK_WORK`, ``full`` from there. Both give the
-    same bits (tests/test_engine.py); only compile time and speed differ."""
+    same bits (tests/test_engine.py); only compile time and speed differ.
 
-    full: Callable
-    quick: Callable
+    A call goes through the trace cache (:class:`TraceCache`) where its static parts have
+    stable keys: the program traced once is kept beside the compilation cache and reloaded by
+    later processes, which then skip tracing (seconds a program) as the compilation cache lets
+    them skip compiling. ``full`` and ``quick`` are the plain jits (``lower``, counts)."""
+
+    def __init__(self, name: str, fn: Callable, *, what: str | None = None, static_argnames=(), **jit_kwargs):
+        self.name, self.fn, self.what = name, fn, what
+        self.static_argnames = (static_argnames,) if isinstance(static_argnames, str) else tuple(static_argnames)
+        kw: dict = dict(jit_kwargs, static_argnames=self.static_argnames)
+        self.full = top_level(fn, what=what, **kw)
+        self.quick = top_level(fn, options=QUICK_OPTIONS, what=what, **kw)
+        self._signature = inspect.signature(fn)
+        self._traced: dict = {}  # (treedef, statics) -> key, or None where a part has no stable key
+        self._runners: dict = {}  # (key, quick) -> (jit of the loaded program, output treedef)
 
     def at(self, work: float) -> Callable:
         """The jit for a launch of ``work`` member-steps."""
         return self.quick if work < QUICK_WORK else self.full
 
     def __call__(self, *args, work: float = math.inf, **kwargs):
-        return self.at(work)(*args, **kwargs)
+        quick = work < QUICK_WORK
+        if not TRACES.enabled():
+            return self.at(work)(*args, **kwargs)
+        named = self._signature.bind(*args, **kwargs).arguments  # every argument by its name
+        statics = {k: named.pop(k) for k in self.static_argnames if k in named}
+        leaves, treedef = jax.tree.flatten(named)
+        key = TRACES.key(self, treedef, statics, leaves)
+        if key is None:
+            return self.at(work)(*args, **kwargs)
+        with compiling_notice(self.what) if self.what else contextlib.nullcontext():
+            runner = TRACES.runner(self, key, treedef, statics, leaves, quick)
+            if runner is None:  # export could not carry it
+                return self.at(work)(*args, **kwargs)
+            call, out_tree = runner
+            return jax.tree.unflatten(out_tree, call(*leaves))
 
     def compiled(self) -> int:
-        """Programs compiled (and still loaded) at both efforts."""
-        return self.full._cache_size() + self.quick._cache_size()  # type: ignore[attr-defined]  # jit's private API
+        """Programs compiled (and still loaded) at both efforts, through the trace cache or not."""
+        plain = self.full._cache_size() + self.quick._cache_size()  # type: ignore[attr-defined]  # jit's private API
+        return plain + sum(r[0]._cache_size() for r in self._runners.values() if r is not None)
+
+
+class TraceCache:
+    """Traced programs kept on disk (``jax.export``'s serialised StableHLO) beside JAX's
+    persistent compilation cache, keyed by fjtune's sources, JAX's version, the program's
+    static parts and its inputs' shapes, types and placement. A program whose static parts
+    have no stable key (:func:`fjtune.runtime.stable_key`: a function written in Python rather
+    than read from a spec) is traced as before. Off with ``FJTUNE_TRACE_CACHE=0`` or without a
+    compilation cache; the loaded program computes the same bits as the traced one
+    (tests/test_traces.py)."""
+
+    FOLDER = "fjtune-traces"
+
+    def enabled(self) -> bool:
+        return os.environ.get("FJTUNE_TRACE_CACHE", "1") != "0" and bool(jax.config.jax_compilation_cache_dir)  # type: ignore[attr-defined]  # a config option
+
+    def folder(self) -> Path:
+        return Path(jax.config.jax_compilation_cache_dir) / self.FOLDER  # type: ignore[attr-defined]  # a config option
+
+    def key(self, program: Program, treedef, statics: dict, leaves) -> str | None:
+        """The key of a call's program, or None where a static part has no stable key."""
+        memo = (treedef, tuple(sorted(statics.items())))
+        try:
+            static = program._traced.get(memo)
+        except TypeError:  # an unhashable static part
+            return None
+        if static is None and memo not in program._traced:
+            try:
+                static = "|".join(
+                    (
+                        program.name,
+                        runtime.source_digest(),
+                        jax.__version__,
+                        jax.default_backend(),
+                        str(jax.device_count()),
+                        str(jax.config.jax_enable_x64),  # type: ignore[attr-defined]  # a config option
+                        _treedef_key(treedef),
+                        runtime.stable_key(statics),
+                    )
+                )
+            except runtime.Uncacheable:
+                static = None
+            program._traced[memo] = static
+        if static is None:
+            return None
+        shapes = "|".join(_leaf_key(x) for x in leaves)
+        return hashlib.sha256(f"{static}#{shapes}".encode()).hexdigest()[:32]
+
+    def runner(self, program: Program, key: str, treedef, statics: dict, leaves, quick: bool):
+        """(the jit of the program stored under ``key``, its output treedef), loaded from the
+        folder or traced and stored; None where export cannot carry the program."""
+        if (key, quick) in program._runners:
+            return program._runners[(key, quick)]
+        exported, out_tree = self._load(program, key) or self._trace(program, key, treedef, statics, leaves)
+        if exported is None:
+            program._runners[(key, quick)] = None  # traced as before from now on, not exported again
+            return None
+        call = top_level(exported.call, options=QUICK_OPTIONS if quick else OPTIONS)
+        program._runners[(key, quick)] = (call, out_tree)
+        return call, out_tree
+
+    def _path(self, program: Program, key: str) -> Path:
+        return self.folder() / f"{program.name}-{key}.bin"
+
+    def _load(self, program: Program, key: str):
+        path = self._path(program, key)
+        try:
+            blob = path.read_bytes()
+            out_tree, serialised = pickle.loads(blob)
+            return export.deserialize(serialised), out_tree
+        except FileNotFoundError:
+            return None
+        except Exception:  # a damaged or foreign file: trace again and replace it
+            return None
+
+    def _trace(self, program: Program, key: str, treedef, statics: dict, leaves):
+        out_tree: list = []
+
+        def flat(*xs):
+            out, tree = jax.tree.flatten(program.fn(**jax.tree.unflatten(treedef, xs), **statics))
+            out_tree.append(tree)
+            return out
+
+        try:
+            exported = export.export(jax.jit(flat))(*leaves)
+        except Exception:  # something export cannot carry (a host callback): the plain jit
+            return None, None
+        try:
+            blob = pickle.dumps((out_tree[0], exported.serialize()))
+            folder = self.folder()
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{key}.{os.getpid()}.{threading.get_ident()}.tmp"
+            tmp.write_bytes(blob)
+            os.replace(tmp, self._path(program, key))  # whole or not at all, whoever writes it
+            self._prune(folder)
+        except Exception:  # an unwritable cache folder: this process keeps the program
+            pass
+        return exported, out_tree[0]
+
+    KEEP = 4000  # stored programs (about 0.2 MB each); the least recently written go first
+
+    def _prune(self, folder: Path) -> None:
+        files = list(folder.glob("*.bin"))
+        if len(files) > self.KEEP:
+            for path in sorted(files, key=lambda p: p.stat().st_mtime)[: len(files) - self.KEEP]:
+                path.unlink(missing_ok=True)
+
+
+def _treedef_key(treedef) -> str:
+    """A stable key of a pytree's structure, its static (aux) data included."""
+    data = treedef.node_data()
+    if data is None:
+        return "*"
+    kind, aux = data
+    children = ",".join(_treedef_key(c) for c in treedef.children())
+    return f"{runtime.stable_key(kind)}[{runtime.stable_key(aux)}]({children})"
+
+
+def _leaf_key(x) -> str:
+    """A leaf's shape, dtype, weak type and placement (a Python number: its type)."""
+    if isinstance(x, (bool, int, float, complex)):
+        return type(x).__name__
+    aval = jax.typeof(x)
+    sharding = getattr(x, "sharding", None)
+    where = "" if sharding is None or not getattr(x, "committed", True) else repr(sharding)
+    return f"{aval.str_short(short_dtypes=True)}{'w' if aval.weak_type else ''}@{where}"
+
+
+TRACES = TraceCache()
 
 
 _PROGRAMS: dict[str, Program] = {}
@@ -156,9 +317,7 @@ _PROGRAMS: dict[str, Program] = {}
 def program(name: str, fn: Callable, *, what: str | None = None, **jit_kwargs) -> Program:
     """``fn`` as a :class:`Program` registered under ``name`` (:func:`compiled`); ``what``: as
     :func:`top_level`'s."""
-    _PROGRAMS[name] = Program(
-        full=top_level(fn, what=what, **jit_kwargs), quick=top_level(fn, options=QUICK_OPTIONS, what=what, **jit_kwargs)
-    )
+    _PROGRAMS[name] = Program(name, fn, what=what, **jit_kwargs)
     return _PROGRAMS[name]
 
 

@@ -304,7 +304,14 @@ _run = compiler.program("forward", forward.run, static_argnames=forward.RUN_STAT
 # No time loop in them: their compile time is what they cost, so they always compile quickly.
 _points_program = compiler.program("start_points", forward.start_points)
 _jacobian_program = compiler.program("jacobian", forward.held_jacobian, static_argnames="loop")
-_start_points, _held_jacobian = _points_program.quick, _jacobian_program.quick
+
+
+def _start_points(*args, **kwargs):
+    return _points_program(*args, work=0.0, **kwargs)
+
+
+def _held_jacobian(*args, **kwargs):
+    return _jacobian_program(*args, work=0.0, **kwargs)
 
 
 def _start_jacobians(stepper: Stepper, params: SimParams, ref_rows: SimParams, ref_idx, times) -> list:
