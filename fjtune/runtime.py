@@ -248,8 +248,9 @@ class Keyed:
 
 def stable_key(obj) -> str:
     """A text that is equal for equal static parts in any process, or :class:`Uncacheable`.
-    Numbers, strings, containers, numpy arrays and dtypes, classes, enums, :class:`Keyed`
-    functions and dataclasses made of those have one; other functions and objects have not."""
+    Numbers, strings, containers, numpy arrays and dtypes, :class:`Keyed` functions, and
+    fjtune's own classes, enums and dataclasses made of those have one; other functions and
+    objects have not (a user's controller class: its code is not in :func:`source_digest`)."""
     import enum
 
     import numpy as np
@@ -260,10 +261,12 @@ def stable_key(obj) -> str:
         return obj.hex()
     if isinstance(obj, Keyed):
         return f"Keyed({obj.key})"
-    if isinstance(obj, enum.Enum):
-        return f"{type(obj).__qualname__}.{obj.name}"
     if isinstance(obj, type):
+        if not _ours(obj) and obj.__module__ != "builtins":
+            raise Uncacheable(f"{obj.__qualname__} is not fjtune's: its code is not in the key")
         return f"<{obj.__module__}.{obj.__qualname__}>"
+    if isinstance(obj, enum.Enum) and _ours(type(obj)):
+        return f"{type(obj).__qualname__}.{obj.name}"
     if isinstance(obj, np.dtype):
         return f"dtype({obj.str})"
     if isinstance(obj, np.ndarray):
@@ -274,10 +277,15 @@ def stable_key(obj) -> str:
         return f"{type(obj).__name__}({','.join(stable_key(x) for x in obj)})"
     if isinstance(obj, dict):
         return f"dict({','.join(stable_key(k) + ':' + stable_key(v) for k, v in obj.items())})"
-    if dataclasses.is_dataclass(obj):
+    if dataclasses.is_dataclass(obj) and _ours(type(obj)):  # a user's class: its code is not in the key
         fields = ",".join(f"{f.name}={stable_key(getattr(obj, f.name))}" for f in dataclasses.fields(obj))
         return f"{type(obj).__module__}.{type(obj).__qualname__}({fields})"
     raise Uncacheable(f"{type(obj).__qualname__} has no stable key")
+
+
+def _ours(cls: type) -> bool:
+    """A class of fjtune's own, whose code :func:`source_digest` covers."""
+    return cls.__module__ == "fjtune" or cls.__module__.startswith("fjtune.")
 
 
 @functools.cache

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import fjtune
+from fjtune.control import ObserverController
 from fjtune.model.spec import read_yaml, resolve, robot_from_spec
 from fjtune.runtime import Keyed, Uncacheable, stable_key
 from fjtune.sim import compiler
@@ -27,8 +28,9 @@ def test_stable_keys_tell_numbers_apart_to_the_bit_and_refuse_plain_functions():
     class Holder:
         f: object
 
-    with pytest.raises(Uncacheable):  # a function inside a dataclass is found too
-        stable_key(Holder(f=np.sin))
+    with pytest.raises(Uncacheable):  # a class of the user's: its code is not in the key
+        stable_key(Holder(f=1.0))
+    assert stable_key(ObserverController()) == stable_key(ObserverController())
 
 
 def test_a_specs_plant_has_the_same_key_when_read_again_and_another_when_a_number_changes():

@@ -528,13 +528,18 @@ def _data_hash(data) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=repr).encode()).hexdigest()
 
 
-def _keyed(plant: Plant, key: str) -> Plant:
-    """The plant with each function named by ``key`` and its role: the engine's trace cache
-    knows a spec's functions across processes by their spec, not by their identity."""
-    fns: dict = {
-        f.name: Keyed(v, f"{key}:{f.name}") for f in dataclasses.fields(plant) if callable(v := getattr(plant, f.name))
-    }
-    return dataclasses.replace(plant, **fns)
+def _keyed(obj, key: str):
+    """The plant (or a part of it, as its friction) with each function named by ``key`` and
+    its role: the engine's trace cache knows a spec's functions across processes by their
+    spec, not by their identity."""
+    parts: dict = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if callable(v):
+            parts[f.name] = Keyed(v, f"{key}:{f.name}")
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            parts[f.name] = _keyed(v, f"{key}:{f.name}")
+    return dataclasses.replace(obj, **parts)
 
 
 def _matrix_fn(M, qs, bind, be=JAX):
