@@ -22,7 +22,7 @@ from jaxtyping import Array, Bool, Float
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from ..runtime import release_programs_if_crowded
+from ..runtime import Keyed, release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
 from ..sim.problem import SimParams, SimSettings
 from ..sim.simulate import Engine, _reference_rows
@@ -59,7 +59,7 @@ def log_gains_setter(free: tuple[int, ...]) -> Callable:
         rows = [jnp.broadcast_to(e[free.index(i)], g.shape[1:]) if i in free else g[i] for i in range(g.shape[0])]
         return p.replace(gains=jnp.stack(rows))
 
-    return set_gains
+    return Keyed(set_gains, f"log_gains_setter{free!r}")  # the trace cache knows it by its free gains
 
 
 def _sensitivity(out: dict) -> Sensitivity:
@@ -85,7 +85,7 @@ def _by_tangents(stepper, params, rows, idx, theta, shared, free):
     # relative; the forward run does not), and a training batch must give the same numbers
     # whatever the size of its chunks.
     return _sensitivity(
-        _tangent_run.full(stepper, params, rows, idx, theta, shared_delays=shared, param_fn=log_gains_setter(free))
+        _tangent_run(stepper, params, rows, idx, theta, shared_delays=shared, param_fn=log_gains_setter(free))
     )
 
 
