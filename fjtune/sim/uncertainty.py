@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
@@ -70,17 +71,27 @@ class Box:
 
     def members(self, base: SimParams, z: Float[ArrayLike, "B d"]) -> SimParams:
         """The batch of plants at coordinates ``z`` (one row per member) around the single
-        member ``base`` (traceable in ``z``)."""
-        z = jnp.asarray(z)
-        batch = broadcast(base, z.shape[0])
+        member ``base`` (traceable in ``z``). Outside a trace the same arithmetic runs in numpy:
+        eagerly, each of JAX's operations here was a program of its own to load, seconds of a
+        small job (the elementwise products and sums round alike in both)."""
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((base, z))):
+            return self._members(jnp, base, jnp.asarray(z))
+        return self._members(np, jax.tree.map(np.asarray, base), np.asarray(z))
+
+    def _members(self, xp, base: SimParams, z) -> SimParams:
+        batch = jax.tree.map(lambda x: xp.broadcast_to(x, (z.shape[0],) + xp.shape(x)), base)
         leaves = {k: getattr(batch.plant, k) for k in ("pert_amp", "pert_freq", "pert_phase", "dist_coef", "tau")}
         leaves["x0"] = batch.x0
         for g, cols in self._slices():
             value = g.lo + (g.hi - g.lo) * z[:, cols]
-            at = jnp.asarray(g.positions)
+            at = xp.asarray(g.positions)
             old = leaves[g.leaf][:, at]
-            new = old * value if g.op == "scale" else old + value if g.op == "add" else value
-            leaves[g.leaf] = leaves[g.leaf].at[:, at].set(new.astype(old.dtype))
+            new = (old * value if g.op == "scale" else old + value if g.op == "add" else value).astype(old.dtype)
+            if xp is np:
+                leaves[g.leaf] = leaves[g.leaf].copy()
+                leaves[g.leaf][:, at] = new
+            else:
+                leaves[g.leaf] = leaves[g.leaf].at[:, at].set(new)
         x0 = leaves.pop("x0")
         return batch.replace(plant=batch.plant.replace(**leaves), x0=x0)
 
