@@ -44,7 +44,6 @@ import enum
 import numpy as np
 from jaxtyping import Bool, Float, Int
 from numpy.typing import ArrayLike
-from scipy import special, stats
 
 from ..errors import FjtuneError
 
@@ -155,6 +154,8 @@ def failure_upper_bound(
     Returns:
         The bounds, in the broadcast shape (a float for scalar input).
     """
+    from scipy import special  # imported where used: scipy takes a second to import
+
     k, m = _counts(failures, n)
     c = _level(confidence, "study.confidence")
     k, m, c = np.broadcast_arrays(k, m, c)
@@ -174,6 +175,8 @@ def failure_lower_bound(
     L = 0 when K = 0 (and when n = 0); for K = n it is the closed form (1 - confidence)^(1/n).
     Arguments and result as in :func:`failure_upper_bound`.
     """
+    from scipy import special  # imported where used: scipy takes a second to import
+
     k, m = _counts(failures, n)
     c = _level(confidence, "study.confidence")
     k, m, c = np.broadcast_arrays(k, m, c)
@@ -264,6 +267,8 @@ def quantile_upper_rank(
     Returns:
         int64 ranks in 1..n + 1, in the broadcast shape (an int for scalar input).
     """
+    from scipy import stats  # imported where used: scipy takes a second to import
+
     m = _count(n, "study.n")
     pp = _level(p, "study.p")
     c = _level(confidence, "study.confidence")
@@ -287,6 +292,8 @@ def quantile_lower_rank(
     even the minimum fails, 1 - (1 - p)^n < confidence: s = 0, the rank of X_(0) = -inf.
     Arguments as in :func:`quantile_upper_rank`; returns int64 ranks in 0..n.
     """
+    from scipy import stats  # imported where used: scipy takes a second to import
+
     m = _count(n, "study.n")
     pp = _level(p, "study.p")
     c = _level(confidence, "study.confidence")
@@ -383,6 +390,8 @@ def samples_needed(
     Returns:
         int64 sample sizes in the broadcast shape (an int for scalar input).
     """
+    from scipy import stats  # imported where used: scipy takes a second to import
+
     e = _level(eps, "sweep.plan.eps")
     d = _level(delta, "sweep.plan.delta")
     k = _count(failures, "sweep.plan.failures")
