@@ -23,6 +23,7 @@ import pytest
 import fjtune
 from fjtune import FjtuneError, Problem, Status
 from fjtune.config import gains_of
+from fjtune.control import DifferenceController, ObserverController
 from fjtune.sim.problem import GAIN_NAMES, broadcast
 from fjtune.study.grid import grid_from
 from fjtune.study.samples import sample_params
@@ -51,15 +52,16 @@ def python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
 
 def test_load_gives_a_frozen_problem_of_the_experiment():
     p = fjtune.load("two_link", SHORT)
-    assert isinstance(p, Problem) and p.robot is fjtune.TWO_LINK and p.controller == "observer"
+    assert isinstance(p, Problem) and p.robot is fjtune.TWO_LINK and p.controller == ObserverController()
     np.testing.assert_array_equal(np.asarray(p.params.gains), PAPER_TWO_LINK)
     assert p.params.gains.shape == (6,) and p.params.gains.dtype == np.float64
     assert p.settings.t_end == 0.2 and p.config.name == "two_link" and p.config.sim.t_end == 0.2
     with pytest.raises(dataclasses.FrozenInstanceError):
-        p.controller = "difference"
+        p.controller = DifferenceController()
     batch = p.batch(3)
     assert batch.gains.shape == (3, 6) and np.all(np.asarray(batch.gains) == PAPER_TWO_LINK)
-    assert fjtune.load("two_link_diff").controller == "difference"
+    diff = fjtune.load("two_link_diff").controller
+    assert diff == DifferenceController() and diff.name == "difference"  # the name records write
 
 
 @pytest.mark.parametrize(

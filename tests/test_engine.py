@@ -238,7 +238,6 @@ def test_reference_table_is_each_rows_sample_at_each_time():
     elementwise functions) against reference_sample called on one row at one time, for rows
     with different references and nominal parameters: a function that mixed batch entries
     would show here."""
-    from fjtune.control import CONTROLLERS
     from fjtune.model import Reference, reference_sample
     from fjtune.sim.closed_loop import ClosedLoop
     from fjtune.sim.step import reference_at_zero, reference_table
@@ -258,7 +257,7 @@ def test_reference_table_is_each_rows_sample_at_each_time():
             p.params.replace(plant=p.params.plant.replace(theta0=1.3 * p.params.plant.theta0)),
         ]
     )
-    loop = ClosedLoop(p.robot.plant, CONTROLLERS[p.controller])
+    loop = ClosedLoop(p.robot.plant, p.controller)
     k0, length, dt = 37, 5, 1e-3
     table = jax.jit(lambda r: reference_table(loop, r, jnp.asarray(k0), length, dt))(rows)  # (length, 2, n, R)
     zero = jax.jit(lambda r: reference_at_zero(loop, r))(rows)  # (n, R)

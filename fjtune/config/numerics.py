@@ -13,6 +13,7 @@ import numpy as np
 from jaxtyping import Float
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from ..control import controller_named
 from ..errors import FjtuneError
 from ..model.reference import Reference
 from ..model.robots import Robot
@@ -179,7 +180,7 @@ def problem_from(c: Config) -> Problem:
     with float64_scope(c.sim.precision):
         return Problem(
             robot=robot_of(c),
-            controller=c.controller.kind,
+            controller=controller_named(c.controller.kind),
             params=params_from(c),
             settings=settings_from(c),
             config=c,

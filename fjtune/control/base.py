@@ -30,6 +30,10 @@ class Nominal:
 
 
 class Controller(Protocol):
+    @property
+    def name(self) -> str:
+        """The name records and the config's ``controller.kind`` use."""
+
     def continuous_size(self, n: int) -> int: ...
 
     def init(self, q1, q2, ref: RefSample, gains, eta0, sample_time) -> tuple[Any, Any]:

@@ -8,6 +8,7 @@ t = kT already uses the new sample.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax.numpy as jnp
 
@@ -18,6 +19,8 @@ from .base import Nominal
 @dataclasses.dataclass(frozen=True)
 class DifferenceController:
     """No continuous state (c = ()); discrete state z = (q1 at the last sample, q2 there, v1, v2)."""
+
+    name: ClassVar[str] = "difference"  # a class constant, not a field: every instance is equal (one compiled program)
 
     def continuous_size(self, n: int) -> int:
         return 0

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 from ..model.reference import RefSample
 from .base import Nominal
@@ -12,6 +13,8 @@ from .base import Nominal
 @dataclasses.dataclass(frozen=True)
 class ObserverController:
     """Continuous state c = (eta1, eta2); no discrete state."""
+
+    name: ClassVar[str] = "observer"  # a class constant, not a field: every instance is equal (one compiled program)
 
     def continuous_size(self, n: int) -> int:
         return 2 * n

@@ -115,7 +115,7 @@ def case_runs(cases: tuple[str, ...], overrides: tuple[str, ...]) -> dict[str, t
             tr = {k: np.asarray(v[i]) for k, v in res.trajectories.items()}
             m: dict[str, Any] = {k: float(res.metrics[k][i]) for k in METRIC_NAMES}
             m["status"] = Status(int(res.metrics["status"][i])).label
-            out[name] = (controller, {"t": res.t, **tr}, m)
+            out[name] = (controller.name, {"t": res.t, **tr}, m)
     return out
 
 

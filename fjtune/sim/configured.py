@@ -1,6 +1,6 @@
 """A configured problem: what ``fjtune.load`` returns and ``fjtune.simulate`` accepts.
 
-It bundles what one configured closed loop is: the robot, the controller kind, one member's
+It bundles what one configured closed loop is: the robot, the controller, one member's
 numbers, the batch-wide settings, and the validated config they were built from (typed
 loosely here: the simulation layer does not import the config layer above it).
 """
@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..control import Controller
 from ..model.robots import Robot
 from ..runtime import float64_scope
 from .problem import SimParams, SimSettings, StepControl, broadcast
@@ -20,7 +21,7 @@ from .problem import SimParams, SimSettings, StepControl, broadcast
 @dataclasses.dataclass(frozen=True)
 class Problem:
     robot: Robot
-    controller: str  # a key of fjtune.control.CONTROLLERS
+    controller: Controller
     params: SimParams  # one member (no batch axis)
     settings: SimSettings
     config: Any  # the validated fjtune.config.Config

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import CONTROLLERS
+from ..control import Controller, ObserverController, controller_named
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import float64_scope, release_programs_if_crowded
@@ -119,7 +119,7 @@ class Engine:
     """One robot, controller and settings; runs any batch at any step (compiled per layout)."""
 
     robot: Robot
-    controller: str
+    controller: Controller
     settings: SimSettings
     chunk_size: int | None = None
     memory_budget_mb: float = 2048.0
@@ -151,7 +151,7 @@ class Engine:
         """The step at ``dt``; with ``per_device``, that of a launch of so many members a device
         (:meth:`program_settings`)."""
         s = self.at(dt) if per_device is None else self.program_settings(dt, per_device)
-        return Stepper.of(ClosedLoop(self.robot.plant, CONTROLLERS[self.controller], self.robot.controller_plant), s)
+        return Stepper.of(ClosedLoop(self.robot.plant, self.controller, self.robot.controller_plant), s)
 
     def launch_stepper(self, dt: float, chunk: SimParams, devices: int) -> Stepper:
         """The step of a launch of ``chunk`` (one of :meth:`_chunks`) split over ``devices``."""
@@ -318,7 +318,7 @@ def simulate(
     problem_or_robot: Problem | Robot,
     params: SimParams | None = None,
     *,
-    controller: str | None = None,
+    controller: Controller | str | None = None,
     settings: SimSettings | None = None,
     step: StepControl | None = None,
     trajectories: bool = False,
@@ -331,9 +331,11 @@ def simulate(
 
     The first argument is a :class:`~fjtune.sim.configured.Problem` (``fjtune.load``): its
     robot, controller, settings, step control and precision are used, and ``params`` defaults
-    to its member as a batch of one; or a robot, with ``params`` (controller "observer",
+    to its member as a batch of one; or a robot, with ``params`` (``ObserverController()``,
     default settings, ``settings.dt`` for every member and float64 unless given). Explicit
-    keywords override the problem's. float64 is computed in float64 even where x64 is off
+    keywords override the problem's; ``controller`` is a :class:`fjtune.control.Controller`
+    (``ObserverController()``, ``DifferenceController()``; a name of
+    :data:`fjtune.control.CONTROLLERS` is looked up). float64 is computed in float64 even where x64 is off
     (:func:`fjtune.runtime.float64_scope`); the arrays returned are numpy.
 
     Returns per-member ``rms_error, ultimate_bound, peak_torque, rms_torque, smooth_peak,
@@ -356,7 +358,7 @@ def simulate(
         robot = problem_or_robot
         if params is None:
             raise FjtuneError("params", None, "required when the first argument is a robot (or pass a fjtune.Problem)")
-        controller, settings = controller or "observer", settings or SimSettings()
+        controller, settings = controller or ObserverController(), settings or SimSettings()
         step = StepControl(auto=False) if step is None else step
         dtype = jnp.float64 if dtype is None else dtype
     if np.dtype(dtype) == np.float64 and not jax.config.jax_enable_x64:  # type: ignore[attr-defined]  # a config option
@@ -373,8 +375,8 @@ def simulate(
                 dtype=dtype,
                 progress=progress,
             )
-    if controller not in CONTROLLERS:
-        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
+    if isinstance(controller, str):  # a name, for convenience: the one lookup outside the config
+        controller = controller_named(controller)
     check_batch(robot, params)
     # host numpy from here on: ordering, chunking and padding the batch are numpy work, not
     # eager JAX ops (each of which would be a small compile)

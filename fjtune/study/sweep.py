@@ -19,6 +19,7 @@ import numpy as np
 
 from ..config import Config, problem_from, step_control_from
 from ..config import validate as validate_config
+from ..control import Controller
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..provenance import versions
@@ -92,7 +93,7 @@ class Prepared:
 
     grid: Grid
     robot: Robot
-    controller: str
+    controller: Controller
     base: SimParams  # the experiment's member
     settings: SimSettings
     step: StepControl  # the step per member and the verification (on unless sim.verify=false)

@@ -17,6 +17,7 @@ import dataclasses
 import numpy as np
 from jaxtyping import Complex, Float
 
+from ..control import Controller, ObserverController
 from ..model.robots import Robot
 from ..sim.problem import SimParams, SimSettings, batch_size
 from ..sim.simulate import Engine
@@ -59,7 +60,12 @@ def _dominant(w: Complex[np.ndarray, " S"], v: Complex[np.ndarray, "S S"], names
 
 
 def linearise(
-    robot: Robot, params: SimParams, *, controller: str = "observer", settings: SimSettings | None = None, top: int = 4
+    robot: Robot,
+    params: SimParams,
+    *,
+    controller: Controller = ObserverController(),
+    settings: SimSettings | None = None,
+    top: int = 4,
 ) -> Linearisation:
     """The closed loop of every member of ``params`` (leading batch axis) linearised at t = 0."""
     jac = Engine(robot, controller, settings or SimSettings()).start_jacobians(params, 0)[0]  # (B, S, S)

@@ -19,8 +19,7 @@ import numpy as np
 from jaxtyping import Float
 
 from ..config.schema import TuneConfig
-from ..control import CONTROLLERS
-from ..errors import FjtuneError
+from ..control import Controller, ObserverController
 from ..model.robots import Robot
 from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
 from ..sim.simulate import chunk_size_for
@@ -82,7 +81,7 @@ def _setup(
     robot: Robot,
     train: SimParams,
     settings: SimSettings,
-    controller: str,
+    controller: Controller,
     config: TuneConfig,
     step: StepControl,
     start,
@@ -90,8 +89,6 @@ def _setup(
 ) -> tuple[Space, Goals, Objective, Trainer]:
     """What the tuner and a gradient-free search of its objective share: the space, the goals,
     the objective (not yet normalised) and the trainer, whose batch carries the start's gains."""
-    if controller not in CONTROLLERS:
-        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     space = space_from(config, np.asarray(train.gains[0] if start is None else start, float))
     if start is not None and config.start is None:
         space = dataclasses.replace(space, start=np.clip(np.asarray(start, float), space.lower, space.upper))
@@ -126,7 +123,7 @@ def tune(
     train: SimParams,
     *,
     settings: SimSettings = SimSettings(),
-    controller: str = "observer",
+    controller: Controller = ObserverController(),
     config: TuneConfig = TuneConfig(),
     step: StepControl = StepControl(),
     start: Float[np.ndarray, "6"] | None = None,
@@ -251,7 +248,7 @@ class TrainingObjective:
         train: SimParams,
         *,
         settings: SimSettings = SimSettings(),
-        controller: str = "observer",
+        controller: Controller = ObserverController(),
         config: TuneConfig = TuneConfig(),
         step: StepControl = StepControl(),
         start: Float[np.ndarray, "6"] | None = None,

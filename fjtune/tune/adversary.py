@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config
+from ..control import Controller
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..sim.configured import Problem
@@ -49,7 +50,7 @@ class Adversary:
     batch with its last member replaced by the worst plant found."""
 
     robot: Robot
-    controller: str
+    controller: Controller
     settings: SimSettings  # the training runs'
     base: SimParams  # the experiment's member (its gains are replaced by the tuner's)
     box: Box

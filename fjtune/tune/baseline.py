@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
+from ..control import Controller
 from ..sim.problem import SimParams, SimSettings, StepControl, with_each_gains
 from ..sim.simulate import simulate
 from ..sim.status import Status
@@ -51,7 +52,7 @@ class Cloud:
 
 def random_search(
     robot,
-    controller: str,
+    controller: Controller,
     settings: SimSettings,
     train: SimParams,
     space: Space,

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, settings_from
+from ..control import Controller
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
@@ -47,7 +48,7 @@ def training_and_heldout(c: Config, base: SimParams) -> tuple[SimParams, SimPara
 
 def heldout_runs(
     robot: Robot,
-    controller: str,
+    controller: Controller,
     settings: SimSettings,
     base: SimParams,
     held: SimParams,

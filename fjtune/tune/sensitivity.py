@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ..control import CONTROLLERS
+from ..control import Controller
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
@@ -125,7 +125,7 @@ def batch_function(gradient: str):
 
 def sensitivity_fn(
     robot: Robot,
-    controller: str,
+    controller: Controller,
     settings: SimSettings,
     params: SimParams,
     free: tuple[int, ...],
@@ -143,8 +143,6 @@ def sensitivity_fn(
     reference rows, since only theta changes from one call to the next; chunks whose members
     share their delays read the buffer by slices.
     """
-    if controller not in CONTROLLERS:
-        raise FjtuneError("controller", controller, f"must be one of {', '.join(CONTROLLERS)}")
     batch = batch_function(gradient)
     engine = Engine(robot, controller, settings, chunk_size=chunk_size)
     # Strong float64 leaves (as simulate makes them): weak-typed scalars from the config would

@@ -17,6 +17,7 @@ import dataclasses
 import numpy as np
 from jaxtyping import Float
 
+from ..control import Controller, ObserverController
 from ..model.robots import Robot
 from ..sim.problem import SimParams, SimSettings, broadcast
 from ..theory.linear import linearise
@@ -42,7 +43,7 @@ class Stabilised:
 
 
 def abscissae(
-    robot: Robot, member: SimParams, gains: Float[np.ndarray, "P 6"], *, controller: str, settings: SimSettings
+    robot: Robot, member: SimParams, gains: Float[np.ndarray, "P 6"], *, controller: Controller, settings: SimSettings
 ) -> Float[np.ndarray, " P"]:
     """The spectral abscissa of ``member``'s loop (no batch axis) at each row of ``gains``."""
     batch = broadcast(member, len(gains))
@@ -56,7 +57,7 @@ def stabilise(
     member: SimParams,
     space: Space,
     *,
-    controller: str = "observer",
+    controller: Controller = ObserverController(),
     settings: SimSettings | None = None,
     target: float = -0.1,
     budget: int = 4096,

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..control import Controller
 from ..model.robots import Robot
 from ..sim import stability
 from ..sim.problem import SimParams, SimSettings, StepControl, with_gains
@@ -29,7 +30,7 @@ class Trainer:
     """theta -> (Sensitivity of the training batch, what the numerics did) at a stable step."""
 
     robot: Robot
-    controller: str
+    controller: Controller
     settings: SimSettings  # the training runs' (their dt: the accuracy step)
     step: StepControl
     train: SimParams  # the training batch; its gains supply the frozen ones

@@ -84,7 +84,7 @@ def main(cfg: Config, outdir: Path) -> dict:
     write_json(outdir / "metrics.json", m)
     drawn = "" if cfg.montecarlo.draw is None else f", Monte-Carlo draw {cfg.montecarlo.draw}"
     save_figure(
-        paper_panels(res.t, tr, f"{cfg.name}: {problem.controller} controller{drawn}"),
+        paper_panels(res.t, tr, f"{cfg.name}: {problem.controller.name} controller{drawn}"),
         outdir / "trajectory.png",
         dpi=110,
     )

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..control import Controller
 from ..model.robots import Robot
 from ..sim import compiler, forward, shard
 from ..sim.problem import SimParams, SimSettings
@@ -65,7 +66,7 @@ class Probe:
     model) and differentiates the stand-in of ``measure`` along directions in the box."""
 
     robot: Robot
-    controller: str
+    controller: Controller
     settings: SimSettings  # its dt is the search's step
     base: SimParams
     box: Box
