@@ -55,11 +55,12 @@ def main() -> None:
     from fjtune.sim.tangent import _join, _split
     from fjtune.tune.sensitivity import log_gains_setter
 
-    problem = fjtune.load("two_link")
+    cfg = fjtune.config.load_config("two_link")
+    problem = fjtune.config.problem_from(cfg)
     B, T = a.members, scan.TIME_CHUNK
     params = jax.tree.map(
         lambda x: np.asarray(x, np.float64),
-        draw(problem.params, problem.config.montecarlo, problem.config.seed, np.arange(B)),
+        draw(problem.params, cfg.montecarlo, cfg.seed, np.arange(B)),
     )
     stepper = Engine(problem.robot, problem.controller, problem.settings).stepper(problem.settings.dt)
     rows, _ = _reference_rows(params)

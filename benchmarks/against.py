@@ -81,9 +81,10 @@ def program(package: str, kind: str, members: int, seconds: float):
 
     sim = importlib.import_module(f"{package}.sim.simulate")
     sens = importlib.import_module(f"{package}.tune.sensitivity")
-    p = fjtune.load("two_link", f"sim.t_end={seconds}")
+    cfg = fjtune.config.load_config("two_link", f"sim.t_end={seconds}")
+    p = fjtune.config.problem_from(cfg)
     params = jax.tree.map(
-        lambda a: np.asarray(a, np.float64), draw(p.params, p.config.montecarlo, p.config.seed, np.arange(members))
+        lambda a: np.asarray(a, np.float64), draw(p.params, cfg.montecarlo, cfg.seed, np.arange(members))
     )
     params, robot, settings = (convert(x, package) for x in (params, p.robot, p.settings))
     stepper = sim.Engine(robot, p.controller, settings).stepper(settings.dt)

@@ -63,7 +63,7 @@ robot, controller, params, settings = build(cfg)
 B = {batch}
 if {members!r} == "gains":
     rng = jax.random.uniform(jax.random.PRNGKey(0), (B,), minval=0.8, maxval=1.2)
-    from fjtune.sim.problem import broadcast
+    from fjtune.sim.params import broadcast
     bp = broadcast(params, B)
     bp = bp.replace(gains=bp.gains * rng[:, None])
 else:

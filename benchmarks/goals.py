@@ -66,8 +66,9 @@ def _heldout(overrides: list[str], gains: dict) -> dict:
     from fjtune.config import step_control_from
     from fjtune.tune.evaluation import heldout_runs, training_and_heldout
 
-    problem = fjtune.load("two_link", *overrides)
-    _, held = training_and_heldout(problem.config, problem.params)
+    cfg = fjtune.config.load_config("two_link", *overrides)
+    problem = fjtune.config.problem_from(cfg)
+    _, held = training_and_heldout(cfg, problem.params)
     got, _, _ = heldout_runs(
         problem.robot,
         problem.controller,
@@ -75,7 +76,7 @@ def _heldout(overrides: list[str], gains: dict) -> dict:
         problem.params,
         held,
         {k: np.asarray(v, float) for k, v in gains.items()},
-        step=step_control_from(problem.config, verify_default=True),
+        step=step_control_from(cfg, verify_default=True),
     )
     return got
 
@@ -87,7 +88,7 @@ def _reach(a, limit: float, base: dict) -> dict:
     import numpy as np
 
     import fjtune
-    from fjtune.sim.problem import GAIN_NAMES, with_each_gains
+    from fjtune.sim.params import GAIN_NAMES, with_each_gains
     from fjtune.tune.evaluation import training_and_heldout
 
     rec = json.loads((REPO / "results" / "tune" / "two_link_goal" / "tune.json").read_text())
@@ -95,8 +96,9 @@ def _reach(a, limit: float, base: dict) -> dict:
     rng = np.random.default_rng(a.seed)
     spread = np.repeat([0.3, 0.8], [a.reach // 2, a.reach - a.reach // 2])[:, None]
     designs = np.exp(np.vstack([center, center + spread * rng.standard_normal((a.reach, 6))]))
-    problem = fjtune.load("two_link")
-    _, held = training_and_heldout(problem.config, problem.params)
+    cfg = fjtune.config.load_config("two_link")
+    problem = fjtune.config.problem_from(cfg)
+    _, held = training_and_heldout(cfg, problem.params)
     D = a.reach_draws
     batch = with_each_gains(jax.tree.map(lambda x: x[:D], held), designs)
     t0 = time.perf_counter()
@@ -129,7 +131,7 @@ def _reach(a, limit: float, base: dict) -> dict:
     if best is not None:
         checked = _heldout([], {"best": designs[best]})["best"]
         print(
-            f"  the best within the limit on all {problem.config.tune.heldout_seeds} held-out draws: "
+            f"  the best within the limit on all {cfg.tune.heldout_seeds} held-out draws: "
             f"{base['rms_error'] / checked['rms_error']:.3f}x (target >= 3x), worst peak "
             f"{checked['peak_torque_worst']:.4g} Nm"
         )
@@ -159,7 +161,7 @@ def main() -> None:
     a = ap.parse_args()
 
     import fjtune
-    from fjtune.sim.problem import GAIN_NAMES
+    from fjtune.sim.params import GAIN_NAMES
 
     fjtune.configure()
     paper = fjtune.load("two_link").params.gains

@@ -45,8 +45,9 @@ def main() -> None:
     ap.add_argument("--t-end", type=float, default=1.0)
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
-    p = fjtune.load(a.example, *a.set, f"sim.t_end={a.t_end}")
-    base = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(a.seeds))
+    cfg = fjtune.config.load_config(a.example, *a.set, f"sim.t_end={a.t_end}")
+    p = fjtune.config.problem_from(cfg)
+    base = draw(p.params, cfg.montecarlo, cfg.seed, np.arange(a.seeds))
     parts = [jax.tree.map(np.asarray, base.replace(gains=np.asarray(base.gains) * s)) for s in a.scales]
     batch = jax.tree.map(lambda *x: np.concatenate(x), *parts)
     real = sim.placements

@@ -51,9 +51,10 @@ def main() -> None:
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
 
-    problem = fjtune.load("two_link", f"sim.t_end={a.t_end}")
+    cfg = fjtune.config.load_config("two_link", f"sim.t_end={a.t_end}")
+    problem = fjtune.config.problem_from(cfg)
     engine = sim.Engine(problem.robot, problem.controller, problem.settings)
-    draws = lambda n: draw(problem.params, problem.config.montecarlo, problem.config.seed, np.arange(n))
+    draws = lambda n: draw(problem.params, cfg.montecarlo, cfg.seed, np.arange(n))
     print(
         f"# {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
         f"{jax.device_count()} CPU devices, {time.strftime('%Y-%m-%d %H:%M')}, load average "

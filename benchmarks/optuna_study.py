@@ -22,7 +22,7 @@ def optuna_search(overrides: list[str], trials: int, seed: int) -> dict:
     the command's wall time."""
     import numpy as np
 
-    from fjtune.sim.problem import GAIN_NAMES
+    from fjtune.sim.params import GAIN_NAMES
 
     with tempfile.TemporaryDirectory() as tmp:
         sweep = Path(tmp) / "study"

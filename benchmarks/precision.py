@@ -50,8 +50,9 @@ def main() -> None:
         f"{'max |d rms| rad':>16} {'median':>9} {'ub rel':>9} {'peak rel':>9}"
     )
     for scale in a.scales:
-        problem = fjtune.load(a.example, f"sim.t_end={a.t_end}", f"gains.scale={scale}")
-        params = draw(problem.params, problem.config.montecarlo, problem.config.seed, np.arange(a.members))
+        cfg = fjtune.config.load_config(a.example, f"sim.t_end={a.t_end}", f"gains.scale={scale}")
+        problem = fjtune.config.problem_from(cfg)
+        params = draw(problem.params, cfg.montecarlo, cfg.seed, np.arange(a.members))
         run = {
             name: (lambda d=dtype: fjtune.simulate(problem, params, dtype=d))  # noqa: B023 called within the iteration
             for name, dtype in (("f64", jnp.float64), ("f32", jnp.float32))

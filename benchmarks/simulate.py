@@ -42,9 +42,10 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     from fjtune.sim.montecarlo import draw
     from fjtune.sim.simulate import simulate
 
-    problem = fjtune.load("two_link", f"sim.t_end={t_end}")
+    cfg = fjtune.config.load_config("two_link", f"sim.t_end={t_end}")
+    problem = fjtune.config.problem_from(cfg)
     cfg, robot, controller, params, settings = (
-        problem.config,
+        cfg,
         problem.robot,
         problem.controller,
         problem.params,

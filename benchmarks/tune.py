@@ -81,9 +81,10 @@ def _problem(batch: int, t_end: float, extra=()):
     import fjtune
     from fjtune.sim.montecarlo import draw
 
-    problem = fjtune.load("two_link", f"sim.t_end={t_end}", *extra)
+    cfg = fjtune.config.load_config("two_link", f"sim.t_end={t_end}", *extra)
+    problem = fjtune.config.problem_from(cfg)
     cfg, robot, kind, base, settings = (
-        problem.config,
+        cfg,
         problem.robot,
         problem.controller,
         problem.params,
@@ -123,7 +124,7 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     import numpy as np
 
     from fjtune.sim import compiler, forward, shard, tangent
-    from fjtune.sim.problem import with_gains
+    from fjtune.sim.params import with_gains
     from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
 
@@ -164,7 +165,7 @@ def tuning(a) -> dict:
     import numpy as np
 
     from fjtune.sim.montecarlo import draw
-    from fjtune.sim.problem import with_gains
+    from fjtune.sim.params import with_gains
     from fjtune.sim.simulate import simulate
     from fjtune.tune import tune
     from fjtune.tune.baseline import random_search

@@ -45,7 +45,7 @@ def main() -> None:
 
     fjtune.configure()
     from fjtune import Status
-    from fjtune.sim.problem import StepControl
+    from fjtune.sim.params import StepControl
     from fjtune.sim.simulate import simulate
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -42,10 +42,11 @@ def worst_part(args) -> None:
         f"worst.directions={args.directions}",
         f"worst.measure={args.measure}",
     ]
-    p = fjtune.load("two_link", *overrides)
+    cfg = fjtune.config.load_config("two_link", *overrides)
+    p = fjtune.config.problem_from(cfg)
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        wc = worst_case(p.config, p)
+        wc = worst_case(cfg, p)
         wall = time.perf_counter() - t0
     m, mc = wc.metrics, wc.montecarlo
     c, s = wc.compute, wc.seconds
@@ -78,7 +79,7 @@ def worst_part(args) -> None:
         from fjtune.verbs.worst import record_of
 
         out = Path(args.keep) / "worst"
-        write_json(out / "worst.json", record_of(p.config, wc))
+        write_json(out / "worst.json", record_of(cfg, wc))
         save_figure(
             search_progress(
                 wc.ascent.trace,
@@ -101,8 +102,9 @@ def gradient_part(args) -> None:
     from fjtune.sim.uncertainty import box_from
     from fjtune.worst.probe import Probe
 
-    p = fjtune.load("two_link", "sim.t_end=2", "sim.progress=false")
-    box = box_from(p.robot, p.params, p.config.montecarlo)
+    cfg = fjtune.config.load_config("two_link", "sim.t_end=2", "sim.progress=false")
+    p = fjtune.config.problem_from(cfg)
+    box = box_from(p.robot, p.params, cfg.montecarlo)
     probe = Probe(p.robot, p.controller, p.settings, p.params, box, args.measure)
     rng = np.random.default_rng(0)
     K, D = 4, 7

@@ -15,9 +15,9 @@ from .config import Config, load
 from .errors import FjtuneError
 from .model import Plant, PlantParams, Reference, Robot, load_robot, shipped_robots
 from .runtime import configure
-from .sim.configured import Problem
 from .sim.metrics import summarize
-from .sim.problem import GAIN_NAMES, SimParams, SimSettings, broadcast, stack
+from .sim.params import GAIN_NAMES, SimParams, SimSettings, broadcast, stack
+from .sim.problem import Problem
 from .sim.simulate import SimResult, simulate
 from .sim.status import Status
 

@@ -29,7 +29,7 @@ CASES = {
 
 def compose(experiment: str, *overrides: str):
     """Validated Config for an experiment, as the CLI would compose it."""
-    return fjtune.load(experiment, *overrides).config
+    return fjtune.config.load_config(experiment, *overrides)
 
 
 def reference(stem: str):

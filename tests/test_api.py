@@ -24,7 +24,7 @@ import fjtune
 from fjtune import FjtuneError, Problem, Status
 from fjtune.config import gains_of
 from fjtune.control import DifferenceController, ObserverController
-from fjtune.sim.problem import GAIN_NAMES, broadcast
+from fjtune.sim.params import GAIN_NAMES, broadcast
 from fjtune.study.grid import grid_from
 from fjtune.study.samples import sample_params
 
@@ -51,11 +51,12 @@ def python(code: str, env: dict | None = None) -> subprocess.CompletedProcess:
 
 
 def test_load_gives_a_frozen_problem_of_the_experiment():
-    p = fjtune.load("two_link", SHORT)
+    cfg = fjtune.config.load_config("two_link", SHORT)
+    p = fjtune.config.problem_from(cfg)
     assert isinstance(p, Problem) and p.robot is fjtune.TWO_LINK and p.controller == ObserverController()
     np.testing.assert_array_equal(np.asarray(p.params.gains), PAPER_TWO_LINK)
     assert p.params.gains.shape == (6,) and p.params.gains.dtype == np.float64
-    assert p.settings.t_end == 0.2 and p.config.name == "two_link" and p.config.sim.t_end == 0.2
+    assert p.settings.t_end == 0.2 and cfg.name == "two_link" and cfg.sim.t_end == 0.2
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.controller = DifferenceController()
     batch = p.batch(3)
@@ -113,7 +114,7 @@ def test_load_leaves_no_hydra_state_and_touches_no_file(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "open", read_only_open)
     p = fjtune.load("two_link", SHORT, "gains.scale=2")
     monkeypatch.undo()
-    assert not attempts and p.config.gains.scale == 2
+    assert not attempts and np.all(np.asarray(p.params.gains) == 2 * PAPER_TWO_LINK)
     assert list(cwd.iterdir()) == []
     assert (sorted(runs.rglob("*")) if runs.exists() else None) == before
     assert not GlobalHydra.instance().is_initialized() and not HydraConfig.initialized()
@@ -133,13 +134,13 @@ def test_load_from_several_threads_at_once_gives_each_its_own_config():
     from concurrent.futures import ThreadPoolExecutor
 
     asks = [(name, f"gains.scale={s}") for name in ("single_link", "two_link", "two_link_diff") for s in (1, 2, 3)]
-    alone = [fjtune.load(*a).config for a in asks]
+    alone = [fjtune.config.load_config(*a) for a in asks]
     switch = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # threads take turns often: without the lock, 1-3 of 3 rounds failed
     try:
         with ThreadPoolExecutor(len(asks)) as pool:
             for _ in range(3):
-                assert list(pool.map(lambda a: fjtune.load(*a).config, asks)) == alone
+                assert list(pool.map(lambda a: fjtune.config.load_config(*a), asks)) == alone
     finally:
         sys.setswitchinterval(switch)
 
@@ -201,20 +202,21 @@ def test_a_member_too_big_for_the_memory_budget_is_refused_before_the_run(proble
 
 
 def test_gains_scale_multiplies_the_gains_of_load_tune_and_check():
-    scaled = fjtune.load("two_link", SHORT, "gains.scale=2")
+    cfg = fjtune.config.load_config("two_link", SHORT, "gains.scale=2")
+    scaled = fjtune.config.problem_from(cfg)
     np.testing.assert_array_equal(np.asarray(scaled.params.gains), 2 * PAPER_TWO_LINK)
-    np.testing.assert_array_equal(gains_of(scaled.config), 2 * PAPER_TWO_LINK)
+    np.testing.assert_array_equal(gains_of(cfg), 2 * PAPER_TWO_LINK)
     # tune starts from the scaled gains: a box around the paper's gains misses them
     from fjtune.verbs import tune as tune_verb
 
     box = [f"tune.lower={(PAPER_TWO_LINK / 1.5).tolist()}", f"tune.upper={(PAPER_TWO_LINK * 1.5).tolist()}"]
-    tune_verb.validate(fjtune.load("two_link", *box).config)
+    tune_verb.validate(fjtune.config.load_config("two_link", *box))
     with pytest.raises(FjtuneError, match="tune.start"):
-        tune_verb.validate(fjtune.load("two_link", "gains.scale=2", *box).config)
+        tune_verb.validate(fjtune.config.load_config("two_link", "gains.scale=2", *box))
     # check: Theorem 3.1's record is at the scaled gains
     from fjtune.theory.certificate import certificate
 
-    rec = certificate(fjtune.load("single_link", "gains.scale=3").config)
+    rec = certificate(fjtune.config.load_config("single_link", "gains.scale=3"))
     assert rec["gains"] == {g: 3 * v for g, v in zip(GAIN_NAMES, [2.0, 10.0, 20.0, 40.0, 60.0, 80.0])}
 
 
@@ -225,9 +227,9 @@ def test_a_sweep_axis_composes_with_gains_scale():
         ("gains.k2", 5.0, np.array([4.0, 10.0, 40.0, 60.0, 80.0, 120.0])),
         ("gains.scale", 1.5, 3 * PAPER_TWO_LINK),
     ):
-        cfg = fjtune.load(
+        cfg = fjtune.config.load_config(
             "two_link", SHORT, "gains.scale=2", "sweep.seeds=0", f"sweep.axes=[{{key:{axis},values:[{value}]}}]"
-        ).config
+        )
         grid = grid_from(cfg.sweep)
         p = fjtune.config.problem_from(cfg)
         got = sample_params(p.params, grid, cfg.montecarlo, cfg.seed, np.arange(1), cfg.gains.scale)
@@ -281,8 +283,8 @@ def test_configure_runs_loops_whole_with_the_same_numbers():
         "import json, jax, numpy as np, fjtune; fjtune.configure()\n"
         "from fjtune.sim import simulate as sim\n"
         "from fjtune.sim.montecarlo import draw\n"
-        "p = fjtune.load('single_link', 'sim.t_end=0.3')\n"
-        "params = jax.tree.map(np.asarray, draw(p.params, p.config.montecarlo, p.config.seed, np.arange(3)))\n"
+        "c = fjtune.config.load_config('single_link', 'sim.t_end=0.3'); p = fjtune.config.problem_from(c)\n"
+        "params = jax.tree.map(np.asarray, draw(p.params, c.montecarlo, c.seed, np.arange(3)))\n"
         "m = fjtune.simulate(p, params).metrics\n"
         "stepper = sim.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)\n"
         "rows, idx = sim._reference_rows(params)\n"

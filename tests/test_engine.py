@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from fjtune import Status, load
+from fjtune.config import load_config, problem_from
 from fjtune.sim import compiler
 from fjtune.sim.metrics import summarize
-from fjtune.sim.problem import StepControl, broadcast, stack
+from fjtune.sim.params import StepControl, broadcast, stack
 from fjtune.sim.simulate import simulate
 
 from helpers import CASES, reference
@@ -222,10 +223,9 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
 
     from helpers import step_arithmetic
 
-    p = load("two_link", "sim.t_end=0.05")
-    params = jax.tree.map(
-        lambda a: np.asarray(a, np.float64), draw(p.params, p.config.montecarlo, p.config.seed, np.arange(8))
-    )
+    cfg = load_config("two_link", "sim.t_end=0.05")
+    p = problem_from(cfg)
+    params = jax.tree.map(lambda a: np.asarray(a, np.float64), draw(p.params, cfg.montecarlo, cfg.seed, np.arange(8)))
     stepper = sim.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)
     rows, idx = sim._reference_rows(params)
     lowered = sim._run.full.lower(stepper, params, rows, idx, shared_delays=True)
@@ -321,7 +321,8 @@ def test_narrow_launches_at_a_step_and_a_quarter_of_it_share_one_program_and_the
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
 
-    p = load("single_link", "sim.t_end=0.3")
+    cfg = load_config("single_link", "sim.t_end=0.3")
+    p = problem_from(cfg)
     eng = sim.Engine(p.robot, p.controller, p.settings)
     narrow = shard.WIDE_PER_DEVICE
     lengths = [eng.program_settings(p.settings.dt / 2**j, narrow).buffer_len for j in range(6)]
@@ -330,7 +331,7 @@ def test_narrow_launches_at_a_step_and_a_quarter_of_it_share_one_program_and_the
     assert eng.program_settings(p.settings.dt, 2 * narrow).buffer_len == eng.at(p.settings.dt).buffer_len
     params = jax.tree.map(
         lambda a: np.asarray(a, np.float64),
-        draw(p.params, p.config.montecarlo, p.config.seed, np.arange(narrow * jax.device_count())),
+        draw(p.params, cfg.montecarlo, cfg.seed, np.arange(narrow * jax.device_count())),
     )
     rows, idx = sim._reference_rows(params)
     placed, rows = shard.place(params, rows)
@@ -355,10 +356,11 @@ def test_the_quick_and_the_full_compile_give_the_same_bits():
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
 
-    p = load("single_link", "sim.t_end=0.3")
+    cfg = load_config("single_link", "sim.t_end=0.3")
+    p = problem_from(cfg)
     params = jax.tree.map(
         lambda a: np.asarray(a, np.float64),
-        draw(p.params, p.config.montecarlo, p.config.seed, np.arange(8 * jax.device_count())),
+        draw(p.params, cfg.montecarlo, cfg.seed, np.arange(8 * jax.device_count())),
     )
     eng = sim.Engine(p.robot, p.controller, p.settings)
     stepper = eng.stepper(p.settings.dt)

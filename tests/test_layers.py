@@ -118,7 +118,7 @@ def test_no_module_imports_a_layer_above_its_own():
         (
             "fjtune.model.plant",
             False,
-            "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import fjtune.sim.problem",
+            "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import fjtune.sim.params",
             1,
         ),
         ("fjtune.tune.space", False, "from ..sim.montecarlo import draw", 0),  # downward

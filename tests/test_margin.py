@@ -132,8 +132,8 @@ def linear_peak(tau1: float, h: float = 2.5e-4) -> float:
 
 @pytest.fixture(scope="module")
 def found():
-    problem = fjtune.load(EXPERIMENT, *LINEAR, *SMALL)
-    cfg = problem.config
+    cfg = fjtune.config.load_config(EXPERIMENT, *LINEAR, *SMALL)
+    problem = fjtune.config.problem_from(cfg)
     return margin(problem, cfg.montecarlo, step_control_from(cfg, verify_default=True), "tau1", search_of(cfg))
 
 

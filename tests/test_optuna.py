@@ -20,7 +20,7 @@ from omegaconf import OmegaConf
 import fjtune
 from fjtune.cli import main
 from fjtune.config.compose import sweeper
-from fjtune.sim.problem import GAIN_NAMES
+from fjtune.sim.params import GAIN_NAMES
 from fjtune.tune import TrainingObjective, tune
 from fjtune.tune.evaluation import training_and_heldout, training_settings
 from fjtune.verbs import tune as tune_verb
@@ -53,16 +53,15 @@ def _own_argv(monkeypatch):
 @pytest.fixture(scope="module")
 def tuned():
     """Two Adam steps of the tuner on the verb's training draws, horizon and step control."""
-    p = fjtune.load("two_link", *SHORT[1:], "tune.steps=2")
-    train, _ = training_and_heldout(p.config, p.params)
-    res = tune(
-        p.robot, train, settings=training_settings(p.config), controller=p.controller, config=p.config.tune, step=p.step
-    )
-    return p, train, res
+    cfg = fjtune.config.load_config("two_link", *SHORT[1:], "tune.steps=2")
+    p = fjtune.config.problem_from(cfg)
+    train, _ = training_and_heldout(cfg, p.params)
+    res = tune(p.robot, train, settings=training_settings(cfg), controller=p.controller, config=cfg.tune, step=p.step)
+    return cfg, p, train, res
 
 
 def test_evaluate_mode_returns_the_tuners_training_objective(tuned, tmp_path):
-    p, _, res = tuned
+    _, p, _, res = tuned
     assert len(res.history) == 2
     start = _evaluate(tmp_path, "start")  # tune.at unset: the start's gains
     np.testing.assert_allclose(start["value"], 1.5, rtol=1e-12)  # normalised at the start: 1 + torque_weight
@@ -102,7 +101,7 @@ def _trials(sweep: Path) -> list[dict]:
 
 
 def test_optuna_multirun_minimises_what_evaluate_returns(tuned, tmp_path):
-    p, train, _ = tuned
+    cfg, p, train, _ = tuned
     runs = {}
     for name in ("a", "b"):  # twice with the same seed: the seeded TPE proposes the same trials
         main(["tune", "-m", *SHORT, *OPTUNA, "hydra.sweeper.n_trials=3", f"hydra.sweep.dir={tmp_path / name}"])
@@ -124,7 +123,7 @@ def test_optuna_multirun_minimises_what_evaluate_returns(tuned, tmp_path):
     assert again["value"] == best.best_value
     # a fresh objective (its own start run, nothing shared with the verb's) agrees
     fresh = TrainingObjective(
-        p.robot, train, settings=training_settings(p.config), controller=p.controller, config=p.config.tune, step=p.step
+        p.robot, train, settings=training_settings(cfg), controller=p.controller, config=cfg.tune, step=p.step
     )
     np.testing.assert_allclose([fresh(g)["value"] for g in gains], values, rtol=1e-12)
 

@@ -20,7 +20,7 @@ import fjtune
 from fjtune.config import jobs
 from fjtune.report import curated as report
 from fjtune.report import theory_figures
-from fjtune.sim.problem import GAIN_NAMES
+from fjtune.sim.params import GAIN_NAMES
 from fjtune.study.confidence import clopper_pearson
 from fjtune.study.theory_columns import theory_columns, with_theory
 from fjtune.theory import CONSTANT_NAMES, bounds_from_config, certify
@@ -30,7 +30,7 @@ FAST_THEORY = "check.time_grid=256"
 
 @pytest.fixture(scope="module")
 def cfg():
-    return fjtune.load("single_link", FAST_THEORY).config
+    return fjtune.config.load_config("single_link", FAST_THEORY)
 
 
 def test_regression_pin_theory_columns_match_certify(cfg):

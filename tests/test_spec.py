@@ -290,7 +290,7 @@ def test_controller_model_is_the_plant_at_the_controllers_nominal_values():
 
 def test_controller_model_equal_to_the_plant_changes_no_bit_and_a_wrong_mass_changes_the_error():
     from fjtune import load
-    from fjtune.sim.problem import broadcast
+    from fjtune.sim.params import broadcast
     from fjtune.sim.simulate import simulate
 
     p = load("single_link", "sim.t_end=0.5")

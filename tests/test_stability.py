@@ -16,7 +16,7 @@ import fjtune
 from fjtune import Status
 from fjtune.sim import forward, stability, verify
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import StepControl, broadcast, stack
+from fjtune.sim.params import StepControl, broadcast, stack
 from fjtune.sim.simulate import Engine, simulate
 
 # all six gains x 32 on Example 4.1: bounded, but along the run |h lambda| leaves RK4's region at
@@ -128,7 +128,7 @@ def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices()
     differently and d(q1'')/d(q1) came out 1 ulp apart on this box's AMD EPYC (12-17), so a
     member's stable step and step margin depended on the device count."""
     from fjtune.sim import shard
-    from fjtune.sim.problem import padded_chunks
+    from fjtune.sim.params import padded_chunks
     from fjtune.sim.simulate import _reference_rows, _start_jacobians
 
     assert jax.device_count() >= 2, "the tests run on two CPU devices (fjtune.configure in conftest)"
@@ -209,7 +209,8 @@ def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_dev
     from fjtune.sim import simulate as sim
 
     assert jax.device_count() >= 2, "the suite runs with a CPU device per core (fjtune.configure)"
-    p = fjtune.load("single_link", "sim.t_end=1")
+    cfg = fjtune.config.load_config("single_link", "sim.t_end=1")
+    p = fjtune.config.problem_from(cfg)
     scales = [1, 32, 1, 64, 32, 1, 1]
     batch = stack([p.params.replace(gains=p.params.gains * s) for s in scales])
     seen = []
@@ -228,7 +229,8 @@ def test_a_member_alone_has_the_numbers_it_has_among_forty():
     the same member in a batch of 40 (split over the devices), trajectories saved as the report
     saves them. Run as 2 members per device (the placement before small groups ran whole), its
     RMS error and torque came out 1 ulp away from the batch's."""
-    p = fjtune.load("two_link")
+    cfg = fjtune.config.load_config("two_link")
+    p = fjtune.config.problem_from(cfg)
     run = lambda b: simulate(p.robot, b, controller=p.controller, settings=p.settings, trajectories=True).metrics
     alone, among = run(broadcast(p.params, 1)), run(broadcast(p.params, 40))
     for k in ("rms_error", "rms_torque", "ultimate_bound", "peak_torque", "status"):
@@ -241,8 +243,9 @@ def test_a_draws_stable_step_does_not_depend_on_its_launch():
     step and the step margin from the closed loop's Jacobians included. Until 12-17 the start
     Jacobians of a member alone ran at 1 member a device, whose code rounds apart from wider
     launches' (shard.WIDE_PER_DEVICE): draws 0 and 39 had stable steps 1 ulp away."""
-    p = fjtune.load("two_link", "sim.t_end=4")
-    draws = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(40))
+    cfg = fjtune.config.load_config("two_link", "sim.t_end=4")
+    p = fjtune.config.problem_from(cfg)
+    draws = draw(p.params, cfg.montecarlo, cfg.seed, np.arange(40))
     among = fjtune.simulate(p, draws).metrics
     for i in (0, 39):
         alone = fjtune.simulate(p, jax.tree.map(lambda a: a[i : i + 1], draws)).metrics  # noqa: B023 called within the iteration

@@ -23,7 +23,7 @@ import fjtune
 from fjtune.cli import main
 from fjtune.config import AxisConfig, SweepConfig, compose, names
 from fjtune.sim.montecarlo import DRAW_BLOCK, draw, draw_one
-from fjtune.sim.problem import GAIN_NAMES, stack
+from fjtune.sim.params import GAIN_NAMES, stack
 from fjtune.sim.simulate import simulate
 from fjtune.study.grid import grid_from
 from fjtune.study.samples import sample_params

@@ -18,7 +18,7 @@ from test_study import MEASURES, SEEDS, build, column, config, read_csv
 
 import fjtune
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import stack
+from fjtune.sim.params import stack
 from fjtune.sim.simulate import simulate
 from fjtune.study import sweep as sweep_lib
 from fjtune.study.grid import grid_from

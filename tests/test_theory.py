@@ -66,7 +66,7 @@ CERTIFIED_CONSTANTS = np.array(
 
 def compose(experiment: str, *overrides: str):
     """A validated Config as ``python -m fjtune check`` composes it (the verb's validate too)."""
-    cfg = fjtune.load(experiment, *overrides).config
+    cfg = fjtune.config.load_config(experiment, *overrides)
     validate(cfg)
     return cfg
 

@@ -9,7 +9,7 @@ import numpy as np
 import fjtune
 from fjtune.sim import tangent
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import StepControl, broadcast, with_gains
+from fjtune.sim.params import StepControl, broadcast, with_gains
 from fjtune.sim.simulate import simulate
 from fjtune.tune.sensitivity import sensitivity_fn
 
@@ -54,7 +54,8 @@ def test_no_limit_is_the_paper_plant_exactly():
 
 
 def test_per_joint_limits_and_a_sweep_axis_set_the_member_like_the_config_key():
-    p = fjtune.load("two_link", "sim.t_end=1", "plant.torque_limit=[20,30]")
+    cfg = fjtune.config.load_config("two_link", "sim.t_end=1", "plant.torque_limit=[20,30]")
+    p = fjtune.config.problem_from(cfg)
     np.testing.assert_array_equal(np.asarray(p.params.plant.torque_limit), [20.0, 30.0])
     from fjtune.study.axes import set_axes
 
@@ -71,8 +72,9 @@ def test_sensitivities_through_active_saturation_match_central_differences():
     sensitivities (the saturation's derivative 0 where it is active) against central differences
     of fjtune.simulate at the same fixed step. The batch is the tuning tests' (two_link, 1 s, four
     training draws; the limit is a number of the batch), so both share their compiled programs."""
-    p = fjtune.load("two_link", "sim.t_end=1", "plant.torque_limit=25")
-    train = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(4))
+    cfg = fjtune.config.load_config("two_link", "sim.t_end=1", "plant.torque_limit=25")
+    p = fjtune.config.problem_from(cfg)
+    train = draw(p.params, cfg.montecarlo, cfg.seed, np.arange(4))
     train = train.replace(gains=jnp.broadcast_to(p.params.gains, train.gains.shape))
     theta = np.log(np.asarray(p.params.gains))
     out = sensitivity_fn(p.robot, p.controller, p.settings, train, tuple(range(6)), 4)(theta)

@@ -18,7 +18,7 @@ import pytest
 import fjtune
 from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
-from fjtune.sim.problem import GAIN_NAMES, StepControl, with_gains
+from fjtune.sim.params import GAIN_NAMES, StepControl, with_gains
 from fjtune.tune import TuneConfig, tune
 from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
@@ -31,8 +31,9 @@ TRAIN = 4
 
 
 def setup(overrides=()):
-    p = fjtune.load("two_link", *SHORT[1:], *overrides)  # SHORT[0] is +experiment=two_link
-    c, base = p.config, p.params
+    c = fjtune.config.load_config("two_link", *SHORT[1:], *overrides)  # SHORT[0] is +experiment=two_link
+    p = fjtune.config.problem_from(c)
+    base = p.params
     return c, p.robot, p.controller, base, p.settings, draw(base, c.montecarlo, c.seed, np.arange(TRAIN))
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 import fjtune
 from fjtune.cli import main
-from fjtune.sim.problem import StepControl, stack
+from fjtune.sim.params import StepControl, stack
 
 SHORT = ["sim.t_end=1", "sim.progress=false"]
 TRAIN, ALPHA, WEIGHT = 4, 0.5, 0.5  # CVaR_0.5 of 4 members: the mean of the 2 costliest

@@ -39,13 +39,18 @@ ONE_D = (
 SMALL = ("worst.budget=60", "worst.first_batch=8", "worst.starts=2", "worst.directions=3")
 
 
+def config(*overrides):
+    return fjtune.config.load_config("single_link", *SHORT, *overrides)
+
+
 def problem(*overrides):
-    return fjtune.load("single_link", *SHORT, *overrides)
+    return fjtune.config.problem_from(config(*overrides))
 
 
 def test_the_box_holds_every_monte_carlo_draw_at_its_coordinates():
-    p = fjtune.load("two_link", *SHORT)
-    mc, base = p.config.montecarlo, p.params
+    cfg = fjtune.config.load_config("two_link", *SHORT)
+    p = fjtune.config.problem_from(cfg)
+    mc, base = cfg.montecarlo, p.params
     box = box_from(p.robot, base, mc)
     # two_link: 8 perturbed parameters (amplitude, frequency, phase), 14 coefficients, 2 joints
     assert box.size == 3 * 8 + 14 + 2 and len(set(box.names)) == box.size
@@ -83,7 +88,7 @@ def test_validity_over_the_box_matches_the_closed_form():
     """single_link: J = theta_3 = 1 and M = theta_0 = 1, each perturbed by 0.2 sin: both stay
     positive iff 1 - 0.2 X > 0 for the largest amplitude factor X, i.e. X < 5."""
     p = problem()
-    mc = p.config.montecarlo
+    mc = config().montecarlo
     check_valid(p.robot, p.params, dataclasses.replace(mc, amp_factor=[0.5, 4.9]))
     with pytest.raises(FjtuneError) as e:
         check_valid(p.robot, p.params, dataclasses.replace(mc, amp_factor=[0.5, 5.1]))
@@ -98,7 +103,7 @@ def test_validity_over_the_box_matches_the_closed_form():
 @pytest.fixture(scope="module")
 def probe():
     p = problem()
-    box = box_from(p.robot, p.params, p.config.montecarlo)
+    box = box_from(p.robot, p.params, config().montecarlo)
     return Probe(p.robot, p.controller, p.settings, p.params, box, "ultimate_bound", power=16)
 
 
@@ -126,7 +131,7 @@ def test_directional_derivatives_agree_by_jvp_forward_and_central_differences(pr
 def test_the_search_finds_the_brute_force_maximum_of_a_one_dimensional_box():
     """The initial offset alone (31-point scan): the peak torque is largest at one end, with a
     lower local maximum at the other; starts from the worst draws reach the global one."""
-    p = problem(
+    c = config(
         *ONE_D,
         "worst.measure=peak_torque",
         "worst.budget=40",
@@ -134,10 +139,11 @@ def test_the_search_finds_the_brute_force_maximum_of_a_one_dimensional_box():
         "worst.starts=4",
         "worst.directions=1",
     )
-    box = box_from(p.robot, p.params, p.config.montecarlo)
+    p = fjtune.config.problem_from(c)
+    box = box_from(p.robot, p.params, c.montecarlo)
     assert box.names == ("init_offset[0]",)
     scan = fjtune.simulate(p, box.members(p.params, jnp.linspace(0.0, 1.0, 31)[:, None]), step=p.step).metrics
-    wc = worst_case(p.config, p, compare=False)
+    wc = worst_case(c, p, compare=False)
     assert wc.metrics["peak_torque"] >= np.max(scan["peak_torque"]) * (1 - 1e-6)
     assert wc.metrics["peak_torque"] >= wc.montecarlo["first_batch"]["max"]
     spent = sum(wc.compute[k] for k in ("first_batch", "ascent", "final"))
@@ -223,9 +229,10 @@ def test_robust_tuning_trains_against_the_worst_case_and_reports_it(tmp_path, mo
     rec = json.loads((out / "tune.json").read_text())
     rounds = rec["adversary"]
     assert [r["round"] for r in rounds] == [0, 1]  # after evaluations 2 and 4
-    p = fjtune.load("two_link", "sim.t_end=1")
-    box = box_from(p.robot, p.params, p.config.montecarlo)
-    train = draw(p.params, p.config.montecarlo, p.config.seed, np.arange(4))
+    cfg = fjtune.config.load_config("two_link", "sim.t_end=1")
+    p = fjtune.config.problem_from(cfg)
+    box = box_from(p.robot, p.params, cfg.montecarlo)
+    train = draw(p.params, cfg.montecarlo, cfg.seed, np.arange(4))
     settings = dataclasses.replace(p.settings, dt=rounds[0]["dt"])
     for r in rounds:
         gains = jnp.asarray(r["gains"])

@@ -7,7 +7,7 @@ composing it from ``conf/`` (``load``, ``compose``) as the command line does.
 - :mod:`.compose`: Hydra's compose API (``load``, ``compose``, ``jobs``).
 """
 
-from .compose import CONF_DIR, Job, compose, jobs, load, register
+from .compose import CONF_DIR, Job, compose, jobs, load, load_config, register
 from .experiments import names
 from .numerics import (
     auto_step,
@@ -29,6 +29,7 @@ __all__ = [
     "compose",
     "jobs",
     "load",
+    "load_config",
     "register",
     "names",
     "delay_bounds",

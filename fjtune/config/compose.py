@@ -24,7 +24,7 @@ from omegaconf import OmegaConf, open_dict
 from ..errors import FjtuneError
 from ..io import shipped
 from ..model.spec import conf_dir
-from ..sim.configured import Problem
+from ..sim.problem import Problem
 from .experiments import names
 from .numerics import problem_from
 from .schema import Config
@@ -209,16 +209,22 @@ def compose(
     ]
 
 
-def load(experiment: str, *overrides: str) -> Problem:
-    """The configured problem of ``+experiment=EXPERIMENT`` with ``key=value`` overrides.
+def load_config(experiment: str, *overrides: str) -> Config:
+    """The validated config of ``+experiment=EXPERIMENT`` with ``key=value`` overrides.
 
     The same schema, validation and one-line FjtuneError as the command line; no output
-    directory is computed, nothing is written. ``load("two_link", "gains.scale=2")``.
+    directory is computed, nothing is written. ``load_config("two_link", "gains.scale=2")``.
     """
     if not isinstance(experiment, str) or "=" in experiment:
         raise FjtuneError("experiment", experiment, f"must be an experiment's name: one of {', '.join(names())}")
     (c,) = compose([f"+experiment={experiment}", *overrides])
-    return problem_from(c)
+    return c
+
+
+def load(experiment: str, *overrides: str) -> Problem:
+    """The configured problem of ``+experiment=EXPERIMENT`` (:func:`load_config`, then
+    :func:`~fjtune.config.numerics.problem_from`). ``load("two_link", "gains.scale=2")``."""
+    return problem_from(load_config(experiment, *overrides))
 
 
 def _leaves(tree, prefix: str = "") -> dict[str, object]:

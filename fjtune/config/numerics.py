@@ -19,9 +19,9 @@ from ..model.reference import Reference
 from ..model.robots import Robot
 from ..model.spec import load_robot
 from ..runtime import float64_scope
-from ..sim.configured import Problem
 from ..sim.montecarlo import draw
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, StepControl
+from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl
+from ..sim.problem import Problem
 from .schema import Config
 
 
@@ -183,6 +183,6 @@ def problem_from(c: Config) -> Problem:
             controller=controller_named(c.controller.kind),
             params=params_from(c),
             settings=settings_from(c),
-            config=c,
             step=step_control_from(c),
+            dtype=np.dtype(c.sim.precision),
         )

@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 
 from ..control import CONTROLLERS
 from ..errors import FjtuneError
-from ..sim.problem import GAIN_NAMES, _ratio
+from ..sim.params import GAIN_NAMES, whole_steps
 from .numerics import auto_step, delay_bounds, gains_of, per_joint, plant_numbers, robot_of, settings_from
 from .schema import Config
 
@@ -137,9 +137,9 @@ def validate(cfg) -> Config:
         require_positive("controller.sample_time", c.controller.sample_time)
         if auto_step(c):  # every auto step divides the grid min(save_every, sample_time)
             lo, hi = sorted((c.controller.sample_time, s.save_every))
-            _ratio("controller.sample_time", hi, lo)
+            whole_steps("controller.sample_time", hi, lo)
         else:
-            _ratio("controller.sample_time", c.controller.sample_time, s.dt)
+            whole_steps("controller.sample_time", c.controller.sample_time, s.dt)
     if c.plant.torque_limit is not None:
         limit = per_joint("plant.torque_limit", c.plant.torque_limit, n)
         if not np.all(limit > 0):

@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, gains_of, load
+from ..config import Config, gains_of, load, load_config
 from ..io import INSTALLED, PACKAGE, save_figure, write_json, write_text
 from ..sim.metrics import METRIC_NAMES
-from ..sim.problem import GAIN_NAMES, stack
+from ..sim.params import GAIN_NAMES, stack
 from ..sim.simulate import Engine, auto_dt, simulate
 from ..sim.status import Status
 from ..study.grid import Grid
@@ -139,7 +139,7 @@ def sweep(
 ) -> tuple[Config, Grid, dict]:
     """One sweep of ``example`` through the sweep's own steps: (config, grid, results);
     ``tally`` counts its chunks, simulated (``computed``) or loaded from the store (``reused``)."""
-    cfg = load(
+    cfg = load_config(
         example,
         f"sweep.name={name}",
         f"sweep.seeds={seeds}",
@@ -148,7 +148,7 @@ def sweep(
         "sim.progress=false",
         f"sweep.store={store}",
         *overrides,
-    ).config
+    )
     # A sweep of at most a quarter chunk (the certified studies: 24 samples) runs as one chunk of
     # its own size, not as one filled up with its samples again (5 times over, and each at steps
     # of microseconds); larger ones keep the common size and so share its programs.
@@ -168,7 +168,7 @@ def around(value: float, sizes: Sizes, points: int) -> np.ndarray:
 
 def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], store: Path, tally: dict) -> dict:
     """Every sweep of one example: name -> (config, grid, results)."""
-    base = load(example, *overrides).config
+    base = load_config(example, *overrides)
     paper = {g: float(getattr(base.gains, g)) for g in GAIN_NAMES}  # the axes are config keys
     lo, hi, n = sizes.scale
     specs = {"scale": ({"gains.scale": np.geomspace(lo, hi, n)}, sizes.scale_seeds)}
@@ -184,7 +184,7 @@ def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], stor
 def certified_design(example: str, mode: str, overrides: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(gains, free constants) of the smallest design Theorem 3.1 certifies in delta mode
     ``mode``: ``check.mode=min_gains_joint`` (gains and constants searched together)."""
-    cfg = load(example, "check.mode=min_gains_joint", f"check.delta_mode={mode}", *overrides).config
+    cfg = load_config(example, "check.mode=min_gains_joint", f"check.delta_mode={mode}", *overrides)
     bounds = bounds_from_config(cfg)
     k, c, _ = mode_point(cfg, bounds, jnp.asarray(gains_of(cfg)), constants_of(cfg))
     # The search runs on a coarser time grid than the check: walk out along the ray (2 % a step)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 
 
 def _g(v) -> str:

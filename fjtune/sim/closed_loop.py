@@ -34,7 +34,7 @@ from ..control.base import Controller, Nominal
 from ..model.plant import Plant
 from ..model.reference import RefSample
 from . import hermite
-from .problem import SimParams
+from .params import SimParams
 
 
 @jax.tree_util.register_dataclass

@@ -25,7 +25,7 @@ from ..control.base import Nominal
 from ..model.reference import RefSample
 from . import metrics, scan
 from .closed_loop import ClosedLoop, State
-from .problem import SimParams
+from .params import SimParams
 from .step import (
     AMBIGUOUS_START_BIT,
     NONFINITE_BIT,

@@ -18,7 +18,7 @@ from ..errors import FjtuneError
 from ..model.plant import PlantParams
 from ..model.reference import Reference
 from ..model.robots import Robot
-from .problem import SimParams
+from .params import SimParams
 
 
 @functools.cache

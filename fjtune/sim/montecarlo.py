@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .problem import SimParams
+from .params import SimParams
 
 DRAWN = ("pert_amp", "pert_freq", "pert_phase", "dist_coef")  # PlantParams leaves a draw changes
 

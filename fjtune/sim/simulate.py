@@ -37,9 +37,9 @@ from ..model.robots import Robot
 from ..runtime import float64_scope, release_programs_if_crowded
 from . import compiler, forward, shard, stability, verify
 from .closed_loop import ClosedLoop
-from .configured import Problem
 from .inputs import check_batch
-from .problem import SimParams, SimSettings, StepControl, batch_size, padded_chunks
+from .params import SimParams, SimSettings, StepControl, batch_size, padded_chunks
+from .problem import Problem
 from .status import Status
 from .step import Stepper
 
@@ -329,7 +329,7 @@ def simulate(
 ) -> SimResult:
     """Simulate every member of ``params`` (leaves with a leading batch axis).
 
-    The first argument is a :class:`~fjtune.sim.configured.Problem` (``fjtune.load``): its
+    The first argument is a :class:`~fjtune.sim.problem.Problem` (``fjtune.load``): its
     robot, controller, settings, step control and precision are used, and ``params`` defaults
     to its member as a batch of one; or a robot, with ``params`` (``ObserverController()``,
     default settings, ``settings.dt`` for every member and float64 unless given). Explicit

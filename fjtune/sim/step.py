@@ -34,7 +34,7 @@ from ..control.base import Nominal
 from ..model.reference import RefSample, reference_sample
 from . import delay, metrics
 from .closed_loop import ClosedLoop, State, axpy
-from .problem import SimParams, SimSettings, Span, StepSettings
+from .params import SimParams, SimSettings, Span, StepSettings
 from .status import Status
 
 # Flag bits of a member's run (reduced to a Status by status_of).

@@ -32,7 +32,7 @@ from jax import lax
 
 from . import delay, metrics, scan
 from .forward import _select_rows
-from .problem import SimParams
+from .params import SimParams
 from .status import Status
 from .step import Stepper, batch_last, phases, reference_at_zero, reference_table, status_of
 

@@ -32,7 +32,7 @@ from jaxtyping import Float
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from .montecarlo import Ranges
-from .problem import SimParams, broadcast
+from .params import SimParams, broadcast
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,7 +24,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from .problem import SimParams, batch_size
+from .params import SimParams, batch_size
 from .status import Status
 
 

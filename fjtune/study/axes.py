@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..config import Config
-from ..sim.problem import GAIN_NAMES, SimParams
+from ..sim.params import GAIN_NAMES, SimParams
 
 Setter = Callable[[SimParams, Float[Array, " B"]], SimParams]
 

@@ -35,9 +35,9 @@ import numpy as np
 
 from ..errors import FjtuneError
 from ..runtime import float64_scope
-from ..sim.configured import Problem
 from ..sim.montecarlo import Ranges, draw
-from ..sim.problem import GAIN_NAMES, SimParams, StepControl, batch_size, broadcast
+from ..sim.params import GAIN_NAMES, SimParams, StepControl, batch_size, broadcast
+from ..sim.problem import Problem
 from ..sim.simulate import simulate
 from ..sim.status import Status
 from ..sim.uncertainty import check_valid

@@ -14,7 +14,7 @@ from jaxtyping import Int
 
 from ..config import Config, delay_bounds
 from ..sim.montecarlo import Ranges, draw
-from ..sim.problem import SimParams, broadcast
+from ..sim.params import SimParams, broadcast
 from .axes import SINGLE_GAINS, set_axes
 from .grid import Grid
 

@@ -26,7 +26,7 @@ from ..provenance import versions
 from ..sim import shard
 from ..sim.metrics import METRIC_NAMES
 from ..sim.montecarlo import drawn_numbers
-from ..sim.problem import SimParams, SimSettings, StepControl
+from ..sim.params import SimParams, SimSettings, StepControl
 from ..sim.simulate import chunk_size_for, simulate
 from .axes import with_value
 from .grid import Grid, grid_from

@@ -16,7 +16,7 @@ from jaxtyping import Float, Int
 
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import DRAWN
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 from ..sim.status import Status
 from .confidence import clopper_pearson
 from .grid import Grid

@@ -34,7 +34,7 @@ from ..model.plant import Plant
 from ..model.reference import feedforward, reference_sample, time_derivatives
 from ..model.robots import Robot
 from ..model.spec import B_NAMES
-from ..sim.problem import SimParams
+from ..sim.params import SimParams
 
 Scalar = Float[Array, ""]
 

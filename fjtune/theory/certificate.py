@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, gains_of
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 from .bounds import INITIAL_NAMES, PLANT_NAMES, REFERENCE_NAMES, bounds_from_config
 from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, evaluate, precondition_names
 from .search import min_gains_joint, search_constants, sequential_gains

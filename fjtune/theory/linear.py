@@ -19,7 +19,7 @@ from jaxtyping import Complex, Float
 
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
-from ..sim.problem import SimParams, SimSettings, batch_size
+from ..sim.params import SimParams, SimSettings, batch_size
 from ..sim.simulate import Engine
 
 

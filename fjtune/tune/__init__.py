@@ -21,7 +21,7 @@ from jaxtyping import Float
 from ..config.schema import TuneConfig
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
+from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
 from .goals import AugmentedLagrangian, Goals, constraints, feasible, goals_from, project_linearized, tangent_gradient

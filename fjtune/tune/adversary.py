@@ -26,8 +26,8 @@ from ..config import Config
 from ..control import Controller
 from ..errors import FjtuneError
 from ..model.robots import Robot
-from ..sim.configured import Problem
-from ..sim.problem import SimParams, SimSettings
+from ..sim.params import SimParams, SimSettings
+from ..sim.problem import Problem
 from ..sim.uncertainty import Box, box_from
 from ..worst import ascend, worst_case
 from ..worst.case import validate as validate_worst

@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import Float
 
 from ..control import Controller
-from ..sim.problem import SimParams, SimSettings, StepControl, with_each_gains
+from ..sim.params import SimParams, SimSettings, StepControl, with_each_gains
 from ..sim.simulate import simulate
 from ..sim.status import Status
 from . import objective

@@ -20,7 +20,7 @@ from ..control import Controller
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
-from ..sim.problem import SimParams, SimSettings, StepControl, broadcast, with_each_gains
+from ..sim.params import SimParams, SimSettings, StepControl, broadcast, with_each_gains
 from ..sim.simulate import simulate
 from ..theory import CONDITION_NAMES, bounds_from_config, evaluate
 from ..theory.certificate import constants_of

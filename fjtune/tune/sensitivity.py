@@ -24,7 +24,7 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
-from ..sim.problem import SimParams, SimSettings
+from ..sim.params import SimParams, SimSettings
 from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
 

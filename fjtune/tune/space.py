@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 
 from ..config.schema import TuneConfig
 from ..errors import FjtuneError
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,7 @@ from jaxtyping import Float
 
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
-from ..sim.problem import SimParams, SimSettings, broadcast
+from ..sim.params import SimParams, SimSettings, broadcast
 from ..theory.linear import linearise
 from .space import Space
 

@@ -27,7 +27,7 @@ from ..errors import FjtuneError
 from ..io import save_figure, write_json
 from ..provenance import versions
 from ..report.sweep_figures import bound_against_axis
-from ..sim.problem import broadcast
+from ..sim.params import broadcast
 from ..study.margin import (
     INVERSE,
     Margin,
@@ -128,7 +128,7 @@ def worst_at(cfg: Config, m: Margin, f: float) -> dict:
         cfg.sim.tau_max or 0.0,
     )
     c = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, tau_max=longest))
-    wc = worst_case(c, dataclasses.replace(problem, params=base, config=c), compare=False)
+    wc = worst_case(c, dataclasses.replace(problem, params=base), compare=False)
     failed = wc.metrics["status"] != "ok"
     return {
         "factor": f,

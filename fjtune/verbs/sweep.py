@@ -28,7 +28,7 @@ from ..io import check_writable, save_figure, write_json, write_text
 from ..report import sweep_figures
 from ..sim import shard
 from ..sim.metrics import summarize
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 from ..sim.status import Status
 from ..study import sequential
 from ..study.grid import Grid

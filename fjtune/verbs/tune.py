@@ -25,7 +25,7 @@ from ..config.schema import PointConfig
 from ..errors import FjtuneError
 from ..io import save_figure, write_json, write_npz, write_text
 from ..report.tune_figures import closed_loops, cost_history, trade_off_front
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 from ..study.tables import csv_text
 from ..tune import TrainingObjective, gains_text, tune
 from ..tune.adversary import adversary_from, worst_cases

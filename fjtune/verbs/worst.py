@@ -25,7 +25,7 @@ from ..errors import FjtuneError
 from ..io import save_figure, write_json
 from ..provenance import versions
 from ..report.worst_figures import search_progress
-from ..sim.problem import GAIN_NAMES
+from ..sim.params import GAIN_NAMES
 from ..study.timing import measured
 from ..worst import replay_overrides, worst_case
 from ..worst.case import validate as validate_search

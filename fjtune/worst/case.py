@@ -29,10 +29,10 @@ from jaxtyping import Float
 
 from ..config import Config, auto_step, delay_bounds, gains_of, step_control_from
 from ..errors import FjtuneError
-from ..sim.configured import Problem
 from ..sim.metrics import METRIC_NAMES
 from ..sim.montecarlo import draw
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings
+from ..sim.params import GAIN_NAMES, SimParams, SimSettings
+from ..sim.problem import Problem
 from ..sim.simulate import simulate
 from ..sim.status import Status
 from ..sim.uncertainty import box_from, check_valid
