@@ -170,15 +170,17 @@ def tuning(a) -> dict:
     from fjtune.tune import tune
     from fjtune.tune.baseline import random_search
     from fjtune.tune.evaluation import heldout_runs
+    from fjtune.tune.from_config import tuning_from
 
     cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     conf = dataclasses.replace(cfg.tune, steps=a.steps, patience=a.steps + 1)  # time every step
     t0 = time.perf_counter()
-    tune(robot, train, settings=settings, controller=kind, config=dataclasses.replace(conf, steps=1))
+    start = np.asarray(train.gains[0], float)
+    tune(robot, train, tuning_from(conf, start, steps=1), settings=settings, controller=kind)
     warm = time.perf_counter() - t0  # compile and one evaluation
     t0, c0 = time.perf_counter(), time.process_time()
-    res = tune(robot, train, settings=settings, controller=kind, config=conf, progress=True)
+    res = tune(robot, train, tuning_from(conf, start), settings=settings, controller=kind, progress=True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     evals = len(res.descent.costs)
 
@@ -242,13 +244,16 @@ def tradeoff(a) -> dict:
     from fjtune.sim.montecarlo import draw
     from fjtune.tune import tune
     from fjtune.tune.evaluation import heldout_runs
+    from fjtune.tune.from_config import tuning_from
 
     cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     rows = []
     for w in a.weights:
         conf = dataclasses.replace(cfg.tune, steps=a.tradeoff_steps, torque_weight=w)
-        res = tune(robot, train, settings=settings, controller=kind, config=conf)
+        res = tune(
+            robot, train, tuning_from(conf, np.asarray(train.gains[0], float)), settings=settings, controller=kind
+        )
         h, _, _ = heldout_runs(robot, kind, settings, base, held, {"paper": res.start, "tuned": res.gains})
         rows.append(
             {

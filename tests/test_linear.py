@@ -10,7 +10,7 @@ import pytest
 import fjtune
 from fjtune.config.schema import TuneConfig
 from fjtune.theory.linear import linearise
-from fjtune.tune.space import space_from
+from fjtune.tune.from_config import space_from
 from fjtune.tune.stabilise import stabilise
 
 

@@ -23,6 +23,7 @@ from fjtune.config.compose import sweeper
 from fjtune.sim.params import GAIN_NAMES
 from fjtune.tune import TrainingObjective, tune
 from fjtune.tune.evaluation import training_and_heldout, training_settings
+from fjtune.tune.from_config import tuning_from
 from fjtune.verbs import tune as tune_verb
 
 TRAIN = 4
@@ -56,7 +57,8 @@ def tuned():
     cfg = fjtune.config.load_config("two_link", *SHORT[1:], "tune.steps=2")
     p = fjtune.config.problem_from(cfg)
     train, _ = training_and_heldout(cfg, p.params)
-    res = tune(p.robot, train, settings=training_settings(cfg), controller=p.controller, config=cfg.tune, step=p.step)
+    tuning = tuning_from(cfg.tune, np.asarray(train.gains[0], float))
+    res = tune(p.robot, train, tuning, settings=training_settings(cfg), controller=p.controller, step=p.step)
     return cfg, p, train, res
 
 
@@ -122,8 +124,9 @@ def test_optuna_multirun_minimises_what_evaluate_returns(tuned, tmp_path):
     again = _evaluate(tmp_path, "best", *_at(best_gains))
     assert again["value"] == best.best_value
     # a fresh objective (its own start run, nothing shared with the verb's) agrees
+    tuning = tuning_from(cfg.tune, np.asarray(train.gains[0], float))
     fresh = TrainingObjective(
-        p.robot, train, settings=training_settings(cfg), controller=p.controller, config=cfg.tune, step=p.step
+        p.robot, train, tuning, settings=training_settings(cfg), controller=p.controller, step=p.step
     )
     np.testing.assert_allclose([fresh(g)["value"] for g in gains], values, rtol=1e-12)
 

@@ -19,7 +19,7 @@ import fjtune
 from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.params import GAIN_NAMES, StepControl, with_gains
-from fjtune.tune import TuneConfig, tune
+from fjtune.tune import Optimiser, Space, Tuning, tune
 from fjtune.tune.loop import descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
 from fjtune.tune.sensitivity import sensitivity_fn
@@ -390,12 +390,18 @@ def test_cvar_is_the_mean_of_the_worst_fraction():
 
 def test_a_few_steps_reduce_the_training_cost():
     c, robot, kind, base, settings, train = setup()
+    g = np.asarray(base.gains, float)
+    tuning = Tuning(
+        space=Space(start=g, lower=0.1 * g, upper=10.0 * g, free=tuple(range(6))),
+        objective=Objective(torque_weight=0.5),
+        optimiser=Optimiser(steps=4, lr=0.1),
+    )
     res = tune(
         robot,
         train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)),
+        tuning,
         settings=settings,
         controller=kind,
-        config=TuneConfig(steps=4, lr=0.1, torque_weight=0.5),
     )
     d = res.descent
     assert np.all(np.isfinite(d.costs))
@@ -407,13 +413,18 @@ def test_a_few_steps_reduce_the_training_cost():
 def frozen_boxed():
     """One run with two gains frozen and a tight box that a large step must hit."""
     c, robot, kind, base, settings, train = setup(["sim.t_end=0.2"])
-    cfg = TuneConfig(steps=3, lr=0.5, freeze=["k1", "k02"], lower_factor=0.97, upper_factor=1.02)
+    g = np.asarray(base.gains, float)
+    tuning = Tuning(
+        space=Space(start=g, lower=0.97 * g, upper=1.02 * g, free=(1, 2, 3, 4)),  # k1, k02 frozen
+        objective=Objective(torque_weight=0.5),
+        optimiser=Optimiser(steps=3, lr=0.5),
+    )
     res = tune(
         robot,
         train.replace(gains=jnp.broadcast_to(base.gains, train.gains.shape)),
+        tuning,
         settings=settings,
         controller=kind,
-        config=cfg,
     )
     every = np.stack([np.asarray(res.space.gains(th)) for th in res.descent.thetas] + [res.gains])
     return res, every

@@ -1,10 +1,11 @@
 """Gradient-based gain tuning, robust over a batch of Monte-Carlo perturbations.
 
-``tune(robot, train, settings=..., config=TuneConfig(...))`` descends the objective of
+``tune(robot, train, Tuning(space, objective, goals, optimiser), settings=...)`` descends the objective of
 :mod:`.objective` over the training batch ``train`` with gradients from the forward
 sensitivities of :mod:`.sensitivity`, in the log-gain box of :mod:`.space`, with the optax loop
 of :mod:`.loop`. ``python -m fjtune tune`` (``fjtune.verbs.tune``) adds the held-out evaluation
-(:mod:`.evaluation`).
+(:mod:`.evaluation`); :func:`.from_config.tuning_from` builds the :class:`.tuning.Tuning` of
+``tune.*``.
 """
 
 from __future__ import annotations
@@ -18,18 +19,18 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from ..config.schema import TuneConfig
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
 from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
 from ..sim.simulate import chunk_size_for
 from . import objective
-from .goals import AugmentedLagrangian, Goals, constraints, feasible, goals_from, project_linearized, tangent_gradient
-from .loop import Descent, descend, optimizer
-from .objective import Objective, objective_from
+from .goals import AugmentedLagrangian, Goals, constraints, feasible, project_linearized, tangent_gradient
+from .loop import Descent, Optimiser, descend
+from .objective import Objective
 from .sensitivity import Sensitivity
-from .space import Space, space_from
+from .space import Space
 from .training import Trainer
+from .tuning import Tuning
 
 # The held-out fallbacks' slack (-g in the tightest goal: relative to the limit less the margin).
 # Designs on a limit miss it on fresh draws by a few per cent at most: on two_link at 87 Nm the
@@ -82,27 +83,28 @@ def _setup(
     train: SimParams,
     settings: SimSettings,
     controller: Controller,
-    config: TuneConfig,
+    tuning: Tuning,
     step: StepControl,
-    start,
     memory_budget_mb: float,
-) -> tuple[Space, Goals, Objective, Trainer]:
-    """What the tuner and a gradient-free search of its objective share: the space, the goals,
-    the objective (not yet normalised) and the trainer, whose batch carries the start's gains."""
-    space = space_from(config, np.asarray(train.gains[0] if start is None else start, float))
-    if start is not None and config.start is None:
-        space = dataclasses.replace(space, start=np.clip(np.asarray(start, float), space.lower, space.upper))
-    obj = objective_from(config, settings.t_end - settings.settle_time)
-    m = len(space.free)
+) -> Trainer:
+    """What the tuner and a gradient-free search of its objective share: the trainer, whose
+    batch carries the start's gains."""
+    space = tuning.space
     # The tangents multiply the forward run's carry by 1 + m.
-    chunk = config.chunk_size or max(1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + m))
+    chunk = tuning.chunk_size or max(
+        1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + len(space.free))
+    )
     train = with_gains(train, space.start)
-    trainer = Trainer(robot, controller, settings, step, train, space.free, space.gains, chunk, config.gradient)
-    return space, goals_from(config), obj, trainer
+    return Trainer(robot, controller, settings, step, train, space.free, space.gains, chunk, tuning.gradient)
 
 
-def _normalized(config: TuneConfig, obj: Objective, s0) -> Objective:
-    return objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok) if config.normalize else obj
+def _windowed(obj: Objective, settings: SimSettings) -> Objective:
+    """The objective over the training runs' settle window (the ISE's length)."""
+    return dataclasses.replace(obj, window=float(settings.t_end - settings.settle_time))
+
+
+def _normalized(tuning: Tuning, obj: Objective, s0) -> Objective:
+    return objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok) if tuning.normalize else obj
 
 
 def _entry(value, g: dict, s, info: dict, batch: int = 0) -> dict:
@@ -121,34 +123,34 @@ def _entry(value, g: dict, s, info: dict, batch: int = 0) -> dict:
 def tune(
     robot: Robot,
     train: SimParams,
+    tuning: Tuning,
     *,
     settings: SimSettings = SimSettings(),
     controller: Controller = ObserverController(),
-    config: TuneConfig = TuneConfig(),
     step: StepControl = StepControl(),
-    start: Float[np.ndarray, "6"] | None = None,
     memory_budget_mb: float = 2048.0,
     progress: bool = False,
     adversary=None,
 ) -> TuneResult:
-    """Tune the gains on the batch ``train``; ``start`` (default: ``tune.start``, else the
-    batch's gains, all equal) is where the descent begins.
+    """Tune the gains on the batch ``train`` over ``tuning``'s space from its start.
 
     The training runs take their step from the members' stiffness at each iterate and verify
-    failures (:class:`.training.Trainer`); the hard goals of ``config`` (:mod:`.goals`) are
-    constraints, enforced by projecting each step onto them linearised (``tune.goal_method=
-    projection``) or by an augmented Lagrangian (``al``). The result's ``gains`` are the lowest-cost
+    failures (:class:`.training.Trainer`); the hard goals (:mod:`.goals`) are constraints,
+    enforced by projecting each step onto them linearised (``Optimiser(goal_method=
+    "projection")``) or by an augmented Lagrangian (``"al"``). The result's ``gains`` are the lowest-cost
     iterate that meets every goal on the training draws. ``adversary``
     (:class:`.adversary.Adversary`): worst-case rounds between the gain steps, each replacing
     the last training member; the descent then runs every step and the design is chosen among
     the evaluations on the last batch.
     """
-    space, goals, obj, trainer = _setup(robot, train, settings, controller, config, step, start, memory_budget_mb)
-    opt = optimizer(config.optimizer, config.lr, config.clip_norm, config.max_bad_steps)
+    space, goals, o = tuning.space, tuning.goals, tuning.optimiser
+    obj = _windowed(tuning.objective, settings)
+    trainer = _setup(robot, train, settings, controller, tuning, step, memory_budget_mb)
+    opt = o.transform()
     B = int(np.shape(train.gains)[0])
 
     cache = [trainer(space.theta0)]  # the start's evaluation: sets the scales, is the first step
-    obj = _normalized(config, obj, cache[0][0])
+    obj = _normalized(tuning, obj, cache[0][0])
     g0, _ = constraints(goals, cache[0][0], cache[0][1]["failures"] / B)
     for k, v in g0.items():  # warn and continue: the tuner moves toward the goal
         if v > 0:
@@ -157,8 +159,8 @@ def tune(
                 f"(relative, with tune.goal_margin); tuning toward it",
                 file=sys.stderr,
             )
-    use_al = goals.any and config.goal_method == "al"
-    al = AugmentedLagrangian(rho=config.al_rho, every=config.al_every)
+    use_al = goals.any and o.goal_method == "al"
+    al = AugmentedLagrangian(rho=o.al_rho, every=o.al_every)
     history: list[dict] = []
 
     state: dict[str, Any] = {"trainer": trainer, "round": 0, "last": None}
@@ -196,15 +198,15 @@ def tune(
     def project(theta, proposed):
         return project_linearized(theta, proposed, *state["g"], space.log_box)  # type: ignore[call-arg]  # g: (g, grad)
 
-    patience = config.steps if adversary is not None else config.patience  # batches' costs are not comparable
+    patience = o.steps if adversary is not None else o.patience  # batches' costs are not comparable
     descent = descend(
         evaluate,
         space.theta0,
         space.log_box,
         opt,
-        config.steps,
+        o.steps,
         patience=patience,
-        min_delta=config.min_delta,
+        min_delta=o.min_delta,
         progress=progress,
         describe=lambda th: gains_text(space.gains(th)),
         reset=al.changed if use_al else None,
@@ -246,20 +248,19 @@ class TrainingObjective:
         self,
         robot: Robot,
         train: SimParams,
+        tuning: Tuning,
         *,
         settings: SimSettings = SimSettings(),
         controller: Controller = ObserverController(),
-        config: TuneConfig = TuneConfig(),
         step: StepControl = StepControl(),
-        start: Float[np.ndarray, "6"] | None = None,
         memory_budget_mb: float = 2048.0,
     ):
-        self.space, self.goals, obj, self._trainer = _setup(
-            robot, train, settings, controller, config, step, start, memory_budget_mb
-        )
+        self.space, self.goals = tuning.space, tuning.goals
+        obj = _windowed(tuning.objective, settings)
+        self._trainer = _setup(robot, train, settings, controller, tuning, step, memory_budget_mb)
         self._batch = int(np.shape(train.gains)[0])
         s0, info0 = self._trainer.forward(self.space.theta0)
-        self.objective = _normalized(config, obj, s0)
+        self.objective = _normalized(tuning, obj, s0)
         self.start = self._record(s0, info0)
 
     def __call__(self, gains: Float[np.ndarray, "6"]) -> dict:
@@ -280,7 +281,8 @@ __all__ = [
     "tune",
     "TuneResult",
     "TrainingObjective",
-    "TuneConfig",
+    "Tuning",
+    "Optimiser",
     "Goals",
     "Objective",
     "Space",

@@ -35,8 +35,6 @@ import math
 import numpy as np
 from jaxtyping import Float
 
-from ..errors import FjtuneError
-
 POWER = 16  # the members' p-norm (the per-member run's p is fjtune.sim.metrics.SMOOTH_MAX_POWER)
 GOAL_NAMES = ("peak_torque_max", "rms_torque_max", "failure_rate_max")
 
@@ -57,27 +55,6 @@ class Goals:
 
     def replace(self, **kw) -> Goals:
         return dataclasses.replace(self, **kw)
-
-
-def goals_from(cfg) -> Goals:
-    """The hard goals of a TuneConfig; FjtuneError for a limit <= 0 or not finite."""
-    for key in ("peak_torque_max", "rms_torque_max"):
-        v = getattr(cfg, key)
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise FjtuneError(f"tune.{key}", v, "must be a finite number > 0 (or null: no such goal)")
-    v = cfg.failure_rate_max
-    if v is not None and not (isinstance(v, (int, float)) and 0 <= v < 1):
-        raise FjtuneError("tune.failure_rate_max", v, "must be in [0, 1) (or null: no such goal)")
-    if cfg.goal_method not in METHODS:
-        raise FjtuneError("tune.goal_method", cfg.goal_method, f"must be one of {', '.join(METHODS)}")
-    if not 0 <= cfg.goal_margin < 1:
-        raise FjtuneError("tune.goal_margin", cfg.goal_margin, "must be in [0, 1)")
-    return Goals(
-        peak_torque_max=cfg.peak_torque_max,
-        rms_torque_max=cfg.rms_torque_max,
-        failure_rate_max=cfg.failure_rate_max,
-        margin=float(cfg.goal_margin),
-    )
 
 
 def _pnorm(values: Float[np.ndarray, " B"], jac: Float[np.ndarray, "B m"]):

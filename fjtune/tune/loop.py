@@ -26,6 +26,7 @@ import optax
 from jaxtyping import Array, Float
 
 from ..errors import FjtuneError
+from .goals import METHODS
 
 OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = {
     "adam": optax.adam,
@@ -41,28 +42,65 @@ OPTIMIZERS: dict[str, Callable[[float], optax.GradientTransformation]] = {
 }
 
 
+@dataclasses.dataclass(frozen=True)
+class Optimiser:
+    """How the descent runs, checked when built (FjtuneError naming ``optimiser.FIELD``): an optax
+    optimiser by name (:data:`OPTIMIZERS`) at step ``lr``, the gradient's norm clipped to
+    ``clip_norm``, up to ``max_bad_steps`` non-finite steps skipped in a row; at most ``steps``
+    evaluations, stopping after ``patience`` without a relative improvement of ``min_delta``; and
+    the hard goals enforced by ``goal_method`` (``al``: the augmented Lagrangian's initial
+    penalty ``al_rho``, its multipliers updated every ``al_every`` evaluations)."""
+
+    name: str = "adam"
+    lr: float = 0.1
+    clip_norm: float | None = None
+    max_bad_steps: int = 5
+    steps: int = 100
+    patience: int = 15
+    min_delta: float = 1e-3
+    goal_method: str = "projection"
+    al_rho: float = 10.0
+    al_every: int = 10
+
+    def __post_init__(self):
+        if self.name not in OPTIMIZERS:
+            raise FjtuneError("optimiser.name", self.name, f"must be one of {', '.join(OPTIMIZERS)}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise FjtuneError("optimiser.lr", self.lr, "must be a finite number > 0")
+        if self.clip_norm is not None and not (math.isfinite(self.clip_norm) and self.clip_norm > 0):
+            raise FjtuneError("optimiser.clip_norm", self.clip_norm, "must be a finite number > 0 (or null)")
+        if self.max_bad_steps < 0:
+            raise FjtuneError("optimiser.max_bad_steps", self.max_bad_steps, "must be >= 0")
+        check_budget(self.steps, self.patience, self.min_delta, prefix="optimiser.")
+        if self.goal_method not in METHODS:
+            raise FjtuneError("optimiser.goal_method", self.goal_method, f"must be one of {', '.join(METHODS)}")
+        if self.al_every < 1 or not self.al_rho > 0:
+            raise FjtuneError(
+                "optimiser.al_every" if self.al_every < 1 else "optimiser.al_rho",
+                self.al_every if self.al_every < 1 else self.al_rho,
+                "must be >= 1 (al_every) and > 0 (al_rho)",
+            )
+
+    def transform(self) -> optax.GradientTransformation:
+        """``apply_if_finite(chain(clip?, name(lr)))``."""
+        inner = OPTIMIZERS[self.name](self.lr)
+        if self.clip_norm is not None:
+            inner = optax.chain(optax.clip_by_global_norm(self.clip_norm), inner)
+        return optax.apply_if_finite(inner, self.max_bad_steps)
+
+
 def optimizer(name: str, lr: float, clip_norm: float | None = None, max_bad_steps: int = 5):
-    """``apply_if_finite(chain(clip?, name(lr)))``; FjtuneError for an unknown name or bad number."""
-    if name not in OPTIMIZERS:
-        raise FjtuneError("tune.optimizer", name, f"must be one of {', '.join(OPTIMIZERS)}")
-    if not (math.isfinite(lr) and lr > 0):
-        raise FjtuneError("tune.lr", lr, "must be a finite number > 0")
-    if clip_norm is not None and not (math.isfinite(clip_norm) and clip_norm > 0):
-        raise FjtuneError("tune.clip_norm", clip_norm, "must be a finite number > 0 (or null)")
-    if max_bad_steps < 0:
-        raise FjtuneError("tune.max_bad_steps", max_bad_steps, "must be >= 0")
-    inner = OPTIMIZERS[name](lr)
-    if clip_norm is not None:
-        inner = optax.chain(optax.clip_by_global_norm(clip_norm), inner)
-    return optax.apply_if_finite(inner, max_bad_steps)
+    """:meth:`Optimiser.transform` of these settings (FjtuneError for an unknown name or bad number)."""
+    return Optimiser(name, lr, clip_norm, max_bad_steps).transform()
 
 
-def check_budget(steps: int, patience: int, min_delta: float) -> None:
-    for key, v in (("tune.steps", steps), ("tune.patience", patience)):
+def check_budget(steps: int, patience: int, min_delta: float, *, prefix: str = "") -> None:
+    """FjtuneError naming ``{prefix}steps`` etc. unless steps, patience >= 1 and 0 <= min_delta < 1."""
+    for key, v in (("steps", steps), ("patience", patience)):
         if v < 1:
-            raise FjtuneError(key, v, "must be >= 1")
+            raise FjtuneError(prefix + key, v, "must be >= 1")
     if not 0 <= min_delta < 1:
-        raise FjtuneError("tune.min_delta", min_delta, "must be in [0, 1)")
+        raise FjtuneError(prefix + "min_delta", min_delta, "must be in [0, 1)")
 
 
 @dataclasses.dataclass(frozen=True)

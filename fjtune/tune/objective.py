@@ -11,7 +11,6 @@ gradient with inf * 0 nor hides behind the average.
 from __future__ import annotations
 
 import dataclasses
-import math
 from functools import partial
 
 import jax
@@ -19,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ..config.schema import TuneConfig
 from ..errors import FjtuneError
 
 ERRORS = ("rms", "ise")
@@ -31,28 +29,9 @@ class Objective:
     torque_weight: float = 0.0
     cvar_alpha: float = 0.0
     failure_penalty: float = 100.0
-    window: float = 1.0  # length of the settle window [s]: ISE = window * mean |e|^2
+    window: float = 1.0  # length of the settle window [s]: ISE = window * mean |e|^2 (tune() sets it)
     error_scale: float = 1.0
     torque_scale: float = 1.0
-
-
-def objective_from(cfg: TuneConfig, window: float) -> Objective:
-    """The (unnormalised) objective of ``cfg``; FjtuneError for an unknown or out-of-range term."""
-    if cfg.error not in ERRORS:
-        raise FjtuneError("tune.error", cfg.error, f"must be one of {', '.join(ERRORS)}")
-    if not (math.isfinite(cfg.torque_weight) and cfg.torque_weight >= 0):
-        raise FjtuneError("tune.torque_weight", cfg.torque_weight, "must be a finite number >= 0")
-    if not 0 <= cfg.cvar_alpha < 1:
-        raise FjtuneError("tune.cvar_alpha", cfg.cvar_alpha, "must be in [0, 1) (0: the mean)")
-    if not (math.isfinite(cfg.failure_penalty) and cfg.failure_penalty > 0):
-        raise FjtuneError("tune.failure_penalty", cfg.failure_penalty, "must be a finite number > 0")
-    return Objective(
-        error=cfg.error,
-        torque_weight=float(cfg.torque_weight),
-        cvar_alpha=float(cfg.cvar_alpha),
-        failure_penalty=float(cfg.failure_penalty),
-        window=float(window),
-    )
 
 
 def _error(obj: Objective, rms_error):

@@ -15,7 +15,6 @@ import numpy as np
 from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
-from ..config.schema import TuneConfig
 from ..errors import FjtuneError
 from ..sim.params import GAIN_NAMES
 
@@ -74,46 +73,3 @@ def with_log_gains(
 ) -> Float[Array, "*B 6"]:
     """``gains`` (one row or a batch) with the gains ``free`` set to exp(theta) (traceable)."""
     return gains.at[..., jnp.asarray(free, int)].set(jnp.exp(theta))
-
-
-def _six(key: str, v) -> np.ndarray:
-    try:
-        arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        arr = None
-    if arr is None or arr.shape != (6,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise FjtuneError(key, v, f"must be six finite numbers > 0, for {' '.join(GAIN_NAMES)}")
-    return arr
-
-
-def _factor(key: str, v: float, lo: float, hi: float) -> float:
-    if not (isinstance(v, (int, float)) and math.isfinite(v) and lo < v < hi):
-        raise FjtuneError(key, v, f"must be a finite number in ({lo}, {hi})")
-    return float(v)
-
-
-def space_from(cfg: TuneConfig, default_start: Float[np.ndarray, "6"]) -> Space:
-    """The box and the free gains of ``cfg``; FjtuneError for a box that is empty or misses the start."""
-    start = _six("tune.start", cfg.start) if cfg.start is not None else np.asarray(default_start, float)
-    lower = (
-        _six("tune.lower", cfg.lower)
-        if cfg.lower is not None
-        else start * _factor("tune.lower_factor", cfg.lower_factor, 0.0, 1.0)
-    )
-    upper = (
-        _six("tune.upper", cfg.upper)
-        if cfg.upper is not None
-        else start * _factor("tune.upper_factor", cfg.upper_factor, 1.0, math.inf)
-    )
-    for i, g in enumerate(GAIN_NAMES):
-        if not lower[i] < upper[i]:
-            raise FjtuneError("tune.lower", list(lower), f"must be < tune.upper={list(upper)} ({g})")
-        if not lower[i] <= start[i] <= upper[i]:
-            raise FjtuneError("tune.start", list(start), f"{g}={start[i]} outside [{lower[i]}, {upper[i]}]")
-    unknown = [g for g in cfg.freeze if g not in GAIN_NAMES]
-    if unknown:
-        raise FjtuneError("tune.freeze", list(cfg.freeze), f"names must be among {', '.join(GAIN_NAMES)}")
-    free = tuple(i for i, g in enumerate(GAIN_NAMES) if g not in cfg.freeze)
-    if not free:
-        raise FjtuneError("tune.freeze", list(cfg.freeze), "leaves no gain to tune")
-    return Space(start=start, lower=lower, upper=upper, free=free)

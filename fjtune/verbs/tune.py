@@ -42,11 +42,7 @@ from ..tune.evaluation import (
     training_and_heldout,
     training_settings,
 )
-from ..tune.goals import goals_from
-from ..tune.loop import check_budget, optimizer
-from ..tune.objective import objective_from
-from ..tune.sensitivity import batch_function
-from ..tune.space import space_from
+from ..tune.from_config import space_from, tuning_from
 from ..tune.stabilise import abscissae, stabilise
 
 MODES = ("tune", "evaluate")
@@ -55,7 +51,7 @@ MODES = ("tune", "evaluate")
 def validate(c: Config) -> None:
     """Every tune.* value checked before anything is written; FjtuneError on the first bad one."""
     t = c.tune
-    check_budget(t.steps, t.patience, t.min_delta)
+    tuning_from(t, gains_of(c))  # the space, the objective, the goals, the optimiser
     for key, v in (("tune.train_seeds", t.train_seeds), ("tune.heldout_seeds", t.heldout_seeds)):
         if v < 1:
             raise FjtuneError(key, v, "must be >= 1")
@@ -66,8 +62,6 @@ def validate(c: Config) -> None:
             f"held-out ids {t.heldout_start}..{t.heldout_start + t.heldout_seeds - 1} overlap "
             f"the training ids 0..{t.train_seeds - 1}: must be >= tune.train_seeds={t.train_seeds}",
         )
-    if t.chunk_size is not None and t.chunk_size < 1:
-        raise FjtuneError("tune.chunk_size", t.chunk_size, "must be >= 1 (or null)")
     if t.t_end is not None:
         if not (math.isfinite(t.t_end) and t.t_end > 0):
             raise FjtuneError("tune.t_end", t.t_end, "must be a finite number > 0 (or null)")
@@ -80,9 +74,6 @@ def validate(c: Config) -> None:
             c.montecarlo.draw,
             "replays one draw with the simulate verb; tuning draws tune.train_seeds and tune.heldout_seeds of its own",
         )
-    space_from(t, gains_of(c))
-    objective_from(t, 1.0)
-    goals_from(t)
     if t.front and t.front < 2:
         raise FjtuneError("tune.front", t.front, "must be 0 (no front) or >= 2 points")
     if t.front and not (0 < t.front_min < t.front_max):
@@ -97,14 +88,6 @@ def validate(c: Config) -> None:
         )
     if t.heldout_candidates < 1:
         raise FjtuneError("tune.heldout_candidates", t.heldout_candidates, "must be >= 1")
-    if t.al_every < 1 or not t.al_rho > 0:
-        raise FjtuneError(
-            "tune.al_every" if t.al_every < 1 else "tune.al_rho",
-            t.al_every if t.al_every < 1 else t.al_rho,
-            "must be >= 1 (al_every) and > 0 (al_rho)",
-        )
-    optimizer(t.optimizer, t.lr, t.clip_norm, t.max_bad_steps)
-    batch_function(t.gradient)
     if t.adversary:
         check_adversary(c, problem_from(c))
     if t.mode not in MODES:
@@ -251,11 +234,10 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
     res = tune(
         problem.robot,
         train,
+        tuning_from(t, np.asarray(train.gains[0], float), start=start),
         settings=training_settings(cfg),
         controller=problem.controller,
-        config=t,
         step=problem.step,
-        start=start,
         memory_budget_mb=cfg.sim.memory_budget_mb,
         progress=cfg.sim.progress,
         adversary=adversary_from(cfg, problem, training_settings(cfg)),
@@ -413,9 +395,9 @@ def training_objective(cfg: Config, problem) -> TrainingObjective:
         _OBJECTIVES[key] = TrainingObjective(
             problem.robot,
             train,
+            tuning_from(cfg.tune, np.asarray(train.gains[0], float)),
             settings=training_settings(cfg),
             controller=problem.controller,
-            config=cfg.tune,
             step=problem.step,
             memory_budget_mb=cfg.sim.memory_budget_mb,
         )
@@ -520,9 +502,9 @@ def front_main(cfg: Config, problem, train, held, outdir: Path) -> dict:
         res0 = tune(
             problem.robot,
             train,
+            tuning_from(t, np.asarray(train.gains[0], float), steps=1),
             settings=training_settings(cfg),
             controller=problem.controller,
-            config=dataclasses.replace(t, steps=1),
             step=problem.step,
             memory_budget_mb=cfg.sim.memory_budget_mb,
         )
