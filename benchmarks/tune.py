@@ -81,9 +81,10 @@ def _problem(batch: int, t_end: float, extra=()):
     import fjtune
     from fjtune.sim.montecarlo import draw
 
-    problem = fjtune.load("two_link", f"sim.t_end={t_end}", *extra)
+    cfg = fjtune.config.load_config("two_link", f"sim.t_end={t_end}", *extra)
+    problem = fjtune.config.problem_from(cfg)
     cfg, robot, kind, base, settings = (
-        problem.config,
+        cfg,
         problem.robot,
         problem.controller,
         problem.params,
@@ -123,7 +124,7 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     import numpy as np
 
     from fjtune.sim import compiler, forward, shard, tangent
-    from fjtune.sim.problem import with_gains
+    from fjtune.sim.params import with_gains
     from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
 
@@ -164,20 +165,22 @@ def tuning(a) -> dict:
     import numpy as np
 
     from fjtune.sim.montecarlo import draw
-    from fjtune.sim.problem import with_gains
+    from fjtune.sim.params import with_gains
     from fjtune.sim.simulate import simulate
     from fjtune.tune import tune
     from fjtune.tune.baseline import random_search
     from fjtune.tune.evaluation import heldout_runs
+    from fjtune.tune.from_config import tuning_from
 
     cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     conf = dataclasses.replace(cfg.tune, steps=a.steps, patience=a.steps + 1)  # time every step
     t0 = time.perf_counter()
-    tune(robot, train, settings=settings, controller=kind, config=dataclasses.replace(conf, steps=1))
+    start = np.asarray(train.gains[0], float)
+    tune(robot, train, tuning_from(conf, start, steps=1), settings=settings, controller=kind)
     warm = time.perf_counter() - t0  # compile and one evaluation
     t0, c0 = time.perf_counter(), time.process_time()
-    res = tune(robot, train, settings=settings, controller=kind, config=conf, progress=True)
+    res = tune(robot, train, tuning_from(conf, start), settings=settings, controller=kind, progress=True)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     evals = len(res.descent.costs)
 
@@ -241,13 +244,16 @@ def tradeoff(a) -> dict:
     from fjtune.sim.montecarlo import draw
     from fjtune.tune import tune
     from fjtune.tune.evaluation import heldout_runs
+    from fjtune.tune.from_config import tuning_from
 
     cfg, robot, kind, base, settings, train = _problem(a.train, a.t_end, _gradient(a))
     held = draw(base, cfg.montecarlo, cfg.seed, np.arange(cfg.tune.heldout_start, cfg.tune.heldout_start + a.heldout))
     rows = []
     for w in a.weights:
         conf = dataclasses.replace(cfg.tune, steps=a.tradeoff_steps, torque_weight=w)
-        res = tune(robot, train, settings=settings, controller=kind, config=conf)
+        res = tune(
+            robot, train, tuning_from(conf, np.asarray(train.gains[0], float)), settings=settings, controller=kind
+        )
         h, _, _ = heldout_runs(robot, kind, settings, base, held, {"paper": res.start, "tuned": res.gains})
         rows.append(
             {

@@ -13,14 +13,15 @@ import numpy as np
 from jaxtyping import Float
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from ..control import controller_named
 from ..errors import FjtuneError
 from ..model.reference import Reference
 from ..model.robots import Robot
 from ..model.spec import load_robot
 from ..runtime import float64_scope
-from ..sim.configured import Problem
 from ..sim.montecarlo import draw
-from ..sim.problem import GAIN_NAMES, SimParams, SimSettings, StepControl
+from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl
+from ..sim.problem import Problem
 from .schema import Config
 
 
@@ -179,9 +180,9 @@ def problem_from(c: Config) -> Problem:
     with float64_scope(c.sim.precision):
         return Problem(
             robot=robot_of(c),
-            controller=c.controller.kind,
+            controller=controller_named(c.controller.kind),
             params=params_from(c),
             settings=settings_from(c),
-            config=c,
             step=step_control_from(c),
+            dtype=np.dtype(c.sim.precision),
         )

@@ -19,13 +19,14 @@ import numpy as np
 
 from ..config import Config, problem_from, step_control_from
 from ..config import validate as validate_config
+from ..control import Controller
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..provenance import versions
 from ..sim import shard
 from ..sim.metrics import METRIC_NAMES
 from ..sim.montecarlo import drawn_numbers
-from ..sim.problem import SimParams, SimSettings, StepControl
+from ..sim.params import SimParams, SimSettings, StepControl
 from ..sim.simulate import chunk_size_for, simulate
 from .axes import with_value
 from .grid import Grid, grid_from
@@ -92,7 +93,7 @@ class Prepared:
 
     grid: Grid
     robot: Robot
-    controller: str
+    controller: Controller
     base: SimParams  # the experiment's member
     settings: SimSettings
     step: StepControl  # the step per member and the verification (on unless sim.verify=false)

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from ..sim.problem import SimParams, SimSettings, StepControl, with_each_gains
+from ..control import Controller
+from ..sim.params import SimParams, SimSettings, StepControl, with_each_gains
 from ..sim.simulate import simulate
 from ..sim.status import Status
 from . import objective
@@ -51,7 +52,7 @@ class Cloud:
 
 def random_search(
     robot,
-    controller: str,
+    controller: Controller,
     settings: SimSettings,
     train: SimParams,
     space: Space,
