@@ -33,7 +33,7 @@ from jaxtyping import Float
 from ..errors import FjtuneError
 from ..model.robots import Robot
 from .montecarlo import Ranges
-from .params import SimParams, broadcast
+from .params import SimParams
 
 
 @dataclasses.dataclass(frozen=True)
