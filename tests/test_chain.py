@@ -191,6 +191,19 @@ def _pin_q(model, angles):
     return np.array(out)
 
 
+def _imported(name):
+    """Pinocchio's model of an example-robot-data arm, its data, and fjtune's chain of the same
+    URDF with its nominal theta."""
+    pytest.importorskip("yourdfpy")
+    from fjtune.model.urdf import urdf_spec
+
+    path = robot_urdf(name)
+    spec = urdf_spec(path, name, stiffness=100.0, motor_inertia=1.0, damping=0.5)
+    pin, model = _pinocchio(path, spec["n"])
+    chain, theta0 = chain_of(spec)
+    return pin, model, model.createData(), chain, theta0
+
+
 @pytest.mark.parametrize(
     "name, with_c",
     [
@@ -207,20 +220,14 @@ def test_imported_chain_matches_pinocchio(name, with_c):
     (Plant.coriolis), so this checks that jvp through the chain is right and elementwise; on
     panda its compile takes most of two minutes, so CI checks it on the pendulum (``-m slow``
     runs panda's). The unrolled solve on the arm's M agrees with numpy.linalg.solve."""
-    pytest.importorskip("yourdfpy")
     from fjtune.model.plant import Plant
-    from fjtune.model.urdf import urdf_spec
 
-    path = robot_urdf(name)
-    spec = urdf_spec(path, name, stiffness=100.0, motor_inertia=1.0, damping=0.5)
-    n = spec["n"]
-    pin, model = _pinocchio(path, n)
-    data = model.createData()
-    chain, theta0 = chain_of(spec)
+    pin, model, data, chain, theta0 = _imported(name)
+    n = chain.n
     inertia, gravity = chain_dynamics(chain)
     plant = Plant(
         n=n,
-        param_names=tuple(spec["parameters"]),
+        param_names=tuple(f"p{i}" for i in range(len(theta0))),
         inertia=inertia,
         gravity=gravity,
         stiffness=None,
@@ -254,3 +261,69 @@ def test_imported_chain_matches_pinocchio(name, with_c):
         assert rel(G[:, c], Gp) < 1e-10
         assert not with_c or rel(Cqd[:, c], Cp) < 1e-10
         assert rel(x[:, c], np.linalg.solve(Mp, b[:, c])) < 1e-10
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_newton_euler_matches_pinocchio(name):
+    """The chain's Newton-Euler functions (what a chain spec's Plant uses): inverse dynamics
+    against Pinocchio's rnea at random (q, q', q''), M against its CRBA, G against its
+    generalized gravity and C q' + G against rnea at zero acceleration, to 1e-10 relative."""
+    from fjtune.model.chain import chain_newton_euler
+
+    pin, model, data, chain, theta0 = _imported(name)
+    n = chain.n
+    inertia, gravity, bias, inverse = chain_newton_euler(chain)
+    derived = jax.jit(lambda q, qd, qdd, th: (inverse(q, qd, qdd, th), inertia(q, th), gravity(q, th), bias(q, qd, th)))
+    rng = np.random.default_rng(11)
+    k = 4
+    q, qd, qdd = rng.uniform(-math.pi, math.pi, (n, k)), rng.normal(size=(n, k)), rng.normal(size=(n, k))
+    tau, M, G, b = derived(q, qd, qdd, np.repeat(np.asarray(theta0)[:, None], k, axis=1))
+    rel = lambda a, ref: np.abs(a - ref).max() / np.abs(ref).max()
+    for c in range(k):
+        qp = _pin_q(model, q[:, c])
+        assert rel(tau[:, c], pin.rnea(model, data, qp, qd[:, c], qdd[:, c])) < 1e-10
+        Mp = pin.crba(model, data, qp)
+        assert rel(M[:, :, c], np.triu(Mp) + np.triu(Mp, 1).T) < 1e-10
+        assert rel(G[:, c], pin.computeGeneralizedGravity(model, data, qp)) < 1e-10
+        assert rel(b[:, c], pin.rnea(model, data, qp, qd[:, c], np.zeros(n))) < 1e-10
+    assert np.array_equal(M, np.swapaxes(M, 0, 1))
+
+
+def test_newton_euler_bias_and_feedforward_match_the_christoffel_path():
+    """A chain spec's Plant takes C q' + G and the feedforward F0 = M0 qr'' + C0 qr' + G0 + K0 qr
+    from Newton-Euler; the same Plant without them derives C from M's Christoffel symbols
+    (Plant.coriolis), as for expression robots: both agree on planar_3link_chain (relative
+    angles, rods as parameters, gravity an expression) at random states, parameters and times.
+    F0' and F0'' (jvps over t of the Newton-Euler F0) against central differences of F0 and F0'
+    (the Christoffel path's nested jvps take a minute to compile)."""
+    import dataclasses
+    from pathlib import Path
+
+    import fjtune
+    from fjtune.model.plant import matvec
+    from fjtune.model.reference import Reference, feedforward, reference_sample
+
+    robot = fjtune.load_robot(str(Path(__file__).parent / "data" / "planar_3link_chain.yaml"))
+    plant = robot.plant
+    assert plant.bias is not None and plant.inverse_dynamics is not None
+    christoffel = dataclasses.replace(plant, bias=None, inverse_dynamics=None)
+    rng = np.random.default_rng(2)
+    k, n = 5, plant.n
+    q, qd = jnp.asarray(rng.uniform(-3, 3, (n, k))), jnp.asarray(rng.normal(size=(n, k)))
+    th = jnp.asarray(np.asarray(robot.theta0)[:, None] * rng.uniform(0.9, 1.1, (1, k)))
+    col = lambda *v: jnp.broadcast_to(jnp.asarray(v)[:, None], (n, k))  # batch last, as the engine's rows
+    ref = Reference(omega=jnp.full(k, 1.3), amplitude=col(0.3, 0.2, 0.4), phase=col(0.0, 1.0, 2.0), offset=q)
+    ts, h = jnp.asarray(rng.uniform(0, 5, k)), 1e-4
+
+    @jax.jit
+    def both(q, qd, th, ts):
+        cq = matvec(christoffel.coriolis(q, qd, th), qd) + plant.gravity(q, th)
+        samples = [reference_sample(plant, ref, th, ts + d) for d in (-h, 0.0, h)]
+        return plant.bias(q, qd, th), cq, samples, feedforward(christoffel, ref, th)(ts)
+
+    b, cq, (lo, mid, hi), f0 = both(q, qd, th, ts)
+    np.testing.assert_allclose(b, cq, rtol=1e-12, atol=1e-11)
+    np.testing.assert_allclose(mid.F0, f0, rtol=1e-12, atol=1e-11)
+    for f, d in (("F0_d", "F0"), ("F0_dd", "F0_d")):
+        fd = (getattr(hi, d) - getattr(lo, d)) / (2 * h)
+        np.testing.assert_allclose(getattr(mid, f), fd, rtol=1e-6, atol=1e-6 * float(np.abs(fd).max()), err_msg=f)

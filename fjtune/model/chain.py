@@ -28,6 +28,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from .. import fusion
 from . import trig
 
 # A number of the chain: a constant, or a compiled expression of theta (p, *batch) -> (*batch).
@@ -241,3 +242,245 @@ def chain_dynamics(chain: Chain):
         return -_sum_over(Z[k] * torque[k] for k in range(3))
 
     return inertia, gravity
+
+
+# ---- recursive Newton-Euler, one scalar at a time ---------------------------------------------
+# A scalar is a Python float (a constant, folded while tracing) or an array of the batch's
+# shape; a 3-vector is a tuple of three scalars, a rotation a tuple of three rows. Folding zeros
+# and ones this way is what keeps a planar arm's angular velocities (0, 0, w) three numbers with
+# two of them constants, under every derivative the engine takes.
+
+
+def _add(a, b):
+    if _const(a) and _const(b):
+        return float(a) + float(b)
+    if _const(a) and a == 0.0:
+        return b
+    if _const(b) and b == 0.0:
+        return a
+    return a + b
+
+
+def _neg(a):
+    return -float(a) if _const(a) else -a
+
+
+def _sub(a, b):
+    return _add(a, _neg(b))
+
+
+def _mul(a, b):
+    if _const(a) and _const(b):
+        return float(a) * float(b)
+    if _const(a):
+        return 0.0 if a == 0.0 else b if a == 1.0 else -b if a == -1.0 else a * b
+    if _const(b):
+        return 0.0 if b == 0.0 else a if b == 1.0 else -a if b == -1.0 else a * b
+    return a * b
+
+
+def _sum(terms):
+    out = 0.0
+    for t in terms:
+        out = _add(out, t)
+    return out
+
+
+def _vadd(u, v):
+    return tuple(_add(a, b) for a, b in zip(u, v))
+
+
+def _vscale(s, u):
+    return tuple(_mul(s, a) for a in u)
+
+
+def _vcross(u, v):
+    return (
+        _sub(_mul(u[1], v[2]), _mul(u[2], v[1])),
+        _sub(_mul(u[2], v[0]), _mul(u[0], v[2])),
+        _sub(_mul(u[0], v[1]), _mul(u[1], v[0])),
+    )
+
+
+def _vdot(u, v):
+    return _sum(_mul(a, b) for a, b in zip(u, v))
+
+
+def _mv(R, v):
+    """R v."""
+    return tuple(_vdot(row, v) for row in R)
+
+
+def _mtv(R, v):
+    """R^T v."""
+    return tuple(_sum(_mul(R[k][r], v[k]) for k in range(3)) for r in range(3))
+
+
+def _mm(A, B):
+    return tuple(tuple(_sum(_mul(A[r][k], B[k][c]) for k in range(3)) for c in range(3)) for r in range(3))
+
+
+_EYE = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _snap(x):
+    """A constant within rounding of 0 or +-1 as exactly that (cos(pi/2) of a URDF's rpy is
+    6e-17, not the 0 that lets the products with it fold away)."""
+    if _const(x):
+        for v in (0.0, 1.0, -1.0):
+            if abs(x - v) < 1e-15:
+                return v
+    return x
+
+
+def _sc(angle):
+    if _const(angle):
+        return _snap(math.sin(angle)), _snap(math.cos(angle))
+    return trig.sincos(angle)
+
+
+def _rot_x(a):
+    s, c = _sc(a)
+    return ((1.0, 0.0, 0.0), (0.0, c, _neg(s)), (0.0, s, c))
+
+
+def _rot_y(a):
+    s, c = _sc(a)
+    return ((c, 0.0, s), (0.0, 1.0, 0.0), (_neg(s), 0.0, c))
+
+
+def _rot_z(a):
+    s, c = _sc(a)
+    return ((c, _neg(s), 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+
+
+def _rot_axis(k, s, c):
+    """Rodrigues' rotation about the unit axis k, as k k^T + c (I - k k^T) + s [k]x with the
+    constant parts folded first: about a coordinate axis it is the plain 2-D rotation."""
+    kx = ((0.0, _neg(k[2]), k[1]), (k[2], 0.0, _neg(k[0])), (_neg(k[1]), k[0], 0.0))
+    rows = []
+    for r in range(3):
+        row = []
+        for col in range(3):
+            kk = _mul(k[r], k[col])
+            row.append(_add(_add(kk, _mul(c, _sub(_EYE[r][col], kk))), _mul(s, kx[r][col])))
+        rows.append(tuple(row))
+    return tuple(rows)
+
+
+def _frames(chain: Chain, theta):
+    """Per joint, in the frame B_{i-1} that the previous joint's rotation carries (the base for
+    i = 1): the origin p_i and rotation E_i of the frame the joint turns in, its unit axis k_i,
+    and the link's mass, centre of mass and inertia about it in B_i = B_{i-1} (p_i, E_i) Rot(k_i, q_i)."""
+    out = []
+    post = (_ZERO3, _EYE)  # B_{i-1} -> the frame the previous link's numbers and the next origin are given in
+    for jt in chain.joints:
+        if jt.dh is None:
+            xyz = tuple(_snap(x) for x in _values(jt.xyz, theta))
+            r, pitch, yaw = _values(jt.rpy, theta)
+            pre = (xyz, _mm(_rot_z(yaw), _mm(_rot_y(pitch), _rot_x(r))))
+            k = tuple(_snap(x) for x in _unit(_values(jt.axis, theta)))
+        else:
+            pre = (_ZERO3, _EYE)
+            k = (0.0, 0.0, 1.0)
+        p0, E0 = post
+        p = _vadd(p0, _mv(E0, pre[0]))
+        E = _mm(E0, pre[1])
+        if jt.dh is not None:
+            a, alpha, d, offset = _values(jt.dh, theta)
+            E = _mm(E, _rot_z(offset))
+            post = ((a, 0.0, d), _rot_x(alpha))  # Tz(d) Tx(a) Rx(alpha) after the joint's rotation
+        else:
+            post = (_ZERO3, _EYE)
+        ixx, iyy, izz, ixy, ixz, iyz = _values(jt.inertia, theta)
+        inertia = ((ixx, ixy, ixz), (ixy, iyy, iyz), (ixz, iyz, izz))
+        Rp = post[1]
+        com = _vadd(post[0], _mv(Rp, _values(jt.com, theta)))
+        inertia = _mm(_mm(Rp, inertia), tuple(zip(*Rp)))  # R I R^T
+        out.append((p, E, k, _value(jt.mass, theta), com, inertia))
+    return out
+
+
+def _rnea(chain: Chain, q, qd, qdd, theta, gravity: bool = True):
+    """tau = M(q) qdd + C(q, qd) qd + G(q) by the recursive Newton-Euler algorithm in the links'
+    own frames (Craig's outward-inward form, gravity as an upward acceleration of the base).
+    ``qd``, ``qdd``: arrays (n, *batch), or None for zero (folded away while tracing)."""
+    n = chain.n
+    frames = _frames(chain, theta)
+    one = fusion.runtime_one(q[0])
+    g = _values(chain.gravity, theta) if gravity else _ZERO3
+    w, wd, a = _ZERO3, _ZERO3, tuple(_neg(x) for x in g)
+    fs, ns, rots = [], [], []
+    for i, (p, E, k, m, c, inertia) in enumerate(frames):
+        s, co = trig.sincos(q[i])
+        R = _mm(E, _rot_axis(k, s, co))  # B_i's axes in B_{i-1}
+        # the origin's acceleration, then the frame change
+        a = _mtv(R, _vadd(a, _vadd(_vcross(wd, p), _vcross(w, _vcross(w, p)))))
+        w_in = _mtv(R, w)
+        wd = _mtv(R, wd)
+        if qd is not None:
+            kqd = _vscale(qd[i], k)
+            wd = _vadd(wd, _vcross(w_in, kqd))
+            w = _vadd(w_in, kqd)
+        else:
+            w = w_in
+        if qdd is not None:
+            wd = _vadd(wd, _vscale(qdd[i], k))
+        # Each link's motion kept once: XLA would copy it into every later link's kernels.
+        w, wd, a = _pinned((w, wd, a), one)
+        ac = _vadd(a, _vadd(_vcross(wd, c), _vcross(w, _vcross(w, c))))
+        fs.append(_vscale(m, ac))
+        ns.append(_vadd(_mv(inertia, wd), _vcross(w, _mv(inertia, w))))
+        rots.append((p, R, k, c))
+    tau = [None] * n
+    F, N = _ZERO3, _ZERO3  # the force and moment the next link exerts, in its own frame
+    for i in reversed(range(n)):
+        _, _, k, c = rots[i]
+        if i + 1 < n:
+            p1, R1 = rots[i + 1][0], rots[i + 1][1]
+            F1 = _mv(R1, F)
+            N = _vadd(_mv(R1, N), _vcross(p1, F1))
+            F = F1
+        N = _vadd(_vadd(N, ns[i]), _vcross(c, fs[i]))
+        F, N = _pinned((_vadd(F, fs[i]), N), one)
+        tau[i] = _vdot(k, N)
+    return tau
+
+
+def _pinned(vectors, one):
+    """The vectors' non-constant entries :func:`fjtune.fusion.computed_once`."""
+    return tuple(tuple(x if _const(x) else fusion.computed_once(x, one) for x in v) for v in vectors)
+
+
+def _stack(xs, bs, dtype):
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(x, dtype), bs) for x in xs])
+
+
+def chain_newton_euler(chain: Chain):
+    """``(inertia, gravity, bias, inverse_dynamics)`` of the chain, every one by Newton-Euler,
+    with the Plant's signatures: ``inertia(q, theta)`` (n, n, *batch) column by column (zero
+    velocity and gravity, a unit acceleration of one joint; the entries above the diagonal
+    mirrored below, so M is symmetric to the bit), ``gravity(q, theta)`` = G (at rest),
+    ``bias(q, qd, theta)`` = C qd + G (zero acceleration), ``inverse_dynamics(q, qd, qdd,
+    theta)`` = M qdd + C qd + G (Pinocchio's rnea); vectors (n, *batch)."""
+    n = chain.n
+
+    def inertia(q, theta):
+        bs, dtype = _batch(q, theta)
+        cols = [_rnea(chain, q, None, [float(i == j) for i in range(n)], theta, gravity=False) for j in range(n)]
+        return jnp.stack([_stack([cols[max(a, b)][min(a, b)] for b in range(n)], bs, dtype) for a in range(n)])
+
+    def gravity(q, theta):
+        bs, dtype = _batch(q, theta)
+        return _stack(_rnea(chain, q, None, None, theta), bs, dtype)
+
+    def bias(q, qd, theta):
+        bs, dtype = _batch(q, theta)
+        return _stack(_rnea(chain, q, qd, None, theta), bs, dtype)
+
+    def inverse_dynamics(q, qd, qdd, theta):
+        bs, dtype = _batch(q, theta)
+        return _stack(_rnea(chain, q, qd, qdd, theta), bs, dtype)
+
+    return inertia, gravity, bias, inverse_dynamics

@@ -54,7 +54,8 @@ class PlantParams:
 class Plant:
     """Structure of an n-link flexible-joint robot: functions only, hashable, static under jit.
 
-    ``inertia(q, theta) -> M``, ``gravity(q, theta) -> G``; ``stiffness``, ``actuator_inertia``,
+    ``inertia(q, theta) -> M``, ``gravity(q, theta) -> G`` (and optionally ``bias``,
+    ``inverse_dynamics``, below); ``stiffness``, ``actuator_inertia``,
     ``damping`` map theta to the diagonals of K, J, B. ``h1(q1, q1d)`` and
     ``h2(q1, q1d, q2, q2d)`` take delayed states. ``d1``, ``d2`` take
     ``(q1d, q2d, s1, s2, sw, coef)``: velocities, velocity signs, square wave, coefficients.
@@ -72,6 +73,11 @@ class Plant:
     d1: Callable[..., Vector]
     d2: Callable[..., Vector]
     square_wave_freq: float = 2.0  # sw = sgn(sin(w t)); switches at t = k pi / w
+    # Optional faster forms of the link side (a serial chain's recursive Newton-Euler):
+    # ``bias(q, q', theta)`` = C(q, q') q' + G(q) and ``inverse_dynamics(q, q', q'', theta)`` =
+    # M q'' + C q' + G. None: C q' from M's Christoffel symbols, as for expression robots.
+    bias: Callable[[Vector, Vector, Array], Vector] | None = None
+    inverse_dynamics: Callable[[Vector, Vector, Vector, Array], Vector] | None = None
 
     # -- parameters -------------------------------------------------------------------------
     def theta(self, t, p: PlantParams) -> Array:
@@ -134,7 +140,10 @@ class Plant:
         spring = K * (q2 - q1)
         d1 = s_d * self.d1(q1d, q2d, s1, s2, sw, p.dist_coef)
         d2 = s_d * self.d2(q1d, q2d, s1, s2, sw, p.dist_coef)
-        q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
+        if self.bias is None:
+            q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
+        else:
+            q1dd = solve(M, -self.bias(q1, q1d, th) - h1 + spring + d1)  # (1)
         q2dd = (self.saturate(u, p) + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)  # (2)
         return q1dd, q2dd
 

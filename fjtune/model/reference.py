@@ -56,7 +56,17 @@ def time_derivatives(f: Callable, t, order: int) -> list:
 
 
 def feedforward(plant: Plant, ref: Reference, theta0) -> Callable:
-    """t -> F0(t) = M0(qr) qr'' + C0(qr, qr') qr' + G0(qr) + K0 qr   (eq. 10)."""
+    """t -> F0(t) = M0(qr) qr'' + C0(qr, qr') qr' + G0(qr) + K0 qr   (eq. 10).
+
+    A plant with ``inverse_dynamics`` gives the first three terms in one call, so F0' and F0''
+    are jvps of it, never of M's Christoffel symbols."""
+    if plant.inverse_dynamics is not None:
+
+        def F0_id(t):
+            qr, qr_d, qr_dd = time_derivatives(ref, t, 2)
+            return plant.inverse_dynamics(qr, qr_d, qr_dd, theta0) + plant.stiffness(theta0) * qr
+
+        return F0_id
 
     def F0(t):
         qr, qr_d, qr_dd = time_derivatives(ref, t, 2)

@@ -388,10 +388,10 @@ def _robot(spec: _Spec, path: str) -> Robot:
     def plant(fixed):
         """The Plant with the parameters in ``fixed`` held at those values (the controller's model)."""
         bind = _binder(index, fixed)
-        inertia, gravity = (
+        inertia, gravity, bias, inverse = (
             _chain_fns(_chain(spec, links["chain"], n, P, index, fixed))
             if chain
-            else (_matrix_fn(M, qs, bind), _vector_fn(G, qs, bind))
+            else (_matrix_fn(M, qs, bind), _vector_fn(G, qs, bind), None, None)
         )
         return Plant(
             n=n,
@@ -406,6 +406,8 @@ def _robot(spec: _Spec, path: str) -> Robot:
             d1=_dist_fn(ds[0], qds, thds, C),
             d2=_dist_fn(ds[1], qds, thds, C),
             square_wave_freq=sw_freq,
+            bias=bias,
+            inverse_dynamics=inverse,
         )
 
     def numeric(fixed, pl):
@@ -641,9 +643,10 @@ def _theta_fn(e: Expr, bind, used):
 
 
 def _chain_fns(chain):
-    from .chain import chain_dynamics
+    """M, G, C q' + G and the inverse dynamics of a chain, by Newton-Euler."""
+    from .chain import chain_newton_euler
 
-    return chain_dynamics(chain)
+    return chain_newton_euler(chain)
 
 
 # ---- checks at the nominal parameters -------------------------------------------------------
