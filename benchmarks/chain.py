@@ -11,11 +11,18 @@ nominal numbers), panda (example-robot-data's URDF through fjtune.model.urdf). F
   unrolled solve, jitted together on an (n, batch) batch;
 - step: one call of that program (median of ``reps``), the cost the engine's every RK4 stage pays.
 
-Ways: ``kinematics`` (fjtune.model.chain: forward kinematics and geometric Jacobians on
+Ways: ``newton_euler`` (fjtune.model.chain.chain_newton_euler, what a chain spec's Plant uses: M
+column by column and C q' + G by recursive Newton-Euler on scalars with the constant frames
+folded; the step is solve(M, -(C q' + G)) as Plant.accelerations computes it), ``kinematics``
+(fjtune.model.chain.chain_dynamics: forward kinematics and geometric Jacobians on
 joint-axis arrays, batch last), ``energies`` (M = d2T/dqd2 and G = dV/dq by JAX autodiff of the
 kinetic and potential energy of a matrix forward kinematics, vmapped over the batch), ``sympy``
 (the same Jacobian formula in SymPy, lambdified to JAX; n = 7 is given ``--sympy-limit``
 seconds to derive).
+
+``--feedforward``: instead, the reference sample (qr, qr', F0, F0', F0''; F0'' by nested jvps over
+t) on an (n, batch) batch of times, as ``reference_table`` computes it per chunk: through
+inverse dynamics for ``newton_euler``, through M's Christoffel symbols for ``kinematics``.
 """
 
 from __future__ import annotations
@@ -41,8 +48,9 @@ import jax.numpy as jnp  # noqa: E402  # after configure()
 import numpy as np  # noqa: E402  # after configure()
 from test_chain import _energies  # noqa: E402  # after configure()
 
-from fjtune.model.chain import Chain, ChainJoint, chain_dynamics  # noqa: E402  # after configure()
+from fjtune.model.chain import Chain, ChainJoint, chain_dynamics, chain_newton_euler  # noqa: E402  # after configure()
 from fjtune.model.plant import Plant, solve  # noqa: E402  # after configure()
+from fjtune.model.reference import Reference, reference_sample  # noqa: E402  # after configure()
 
 
 def rods(masses, lengths) -> tuple[Chain, np.ndarray]:
@@ -150,7 +158,7 @@ def _sympy_child(n, p, out):
 # ---- the measure --------------------------------------------------------------------------
 
 
-def measure(n, way, batch, reps, sympy_limit):
+def measure(n, way, batch, reps, sympy_limit, feedforward=False):
     chain, theta0 = CHAINS[n]()
     p = len(theta0)
     t0 = time.perf_counter()
@@ -173,32 +181,46 @@ def measure(n, way, batch, reps, sympy_limit):
             }
         inertia, gravity, ops = _sympy_derive(chain, p)
         note = f" ({ops} sympy operations)"
+    elif way == "newton_euler":
+        inertia, gravity, bias, inverse = chain_newton_euler(chain)
     else:
         inertia, gravity = way_kinematics(chain) if way == "kinematics" else way_energies(chain)
+    if way != "newton_euler":
+        bias = inverse = None
     plant = Plant(
         n=n,
         param_names=tuple(f"p{i}" for i in range(p)),
         inertia=inertia,
         gravity=gravity,
-        stiffness=None,
+        stiffness=lambda th: jnp.ones_like(th[:1]),  # K0 qr: the feedforward's last term
         actuator_inertia=None,
         damping=None,
         h1=None,
         h2=None,
         d1=None,
         d2=None,
+        bias=bias,
+        inverse_dynamics=inverse,
     )
 
     def step(q, qd, th):
         M = inertia(q, th)
+        if bias is not None:
+            return solve(M, -bias(q, qd, th))
         r = -sum(plant.coriolis(q, qd, th)[:, j] * qd[j] for j in range(n)) - gravity(q, th)
         return solve(M, r)
+
+    def sample(q, qd, th):  # q: the reference's offsets, qd[0]: the times
+        ones = jnp.ones_like(q)
+        ref = Reference(omega=jnp.ones_like(qd[0]), amplitude=0.3 * ones, phase=0.5 * ones, offset=q)
+        out = reference_sample(plant, ref, th, qd[0])
+        return out.F0, out.F0_d, out.F0_dd
 
     rng = np.random.default_rng(0)
     q = jnp.asarray(rng.uniform(-math.pi, math.pi, (n, batch)))
     qd = jnp.asarray(rng.normal(size=(n, batch)))
     th = jnp.asarray(np.repeat(theta0[:, None], batch, axis=1))
-    lowered = jax.jit(step).lower(q, qd, th)
+    lowered = jax.jit(sample if feedforward else step).lower(q, qd, th)
     t1 = time.perf_counter()
     compiled = lowered.compile()
     t2 = time.perf_counter()
@@ -220,17 +242,23 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--sympy-limit", type=float, default=120.0)
-    ap.add_argument("--ways", default="kinematics,energies,sympy")
+    ap.add_argument("--ways", default="newton_euler,kinematics,energies,sympy")
+    ap.add_argument("--feedforward", action="store_true", help="time the reference sample (F0, F0', F0'')")
     ap.add_argument("--n", default="2,3,7")
     args = ap.parse_args()
+    what = (
+        "the reference sample (F0, F0', F0'')"
+        if args.feedforward
+        else "M, G, C (Plant.coriolis; newton_euler: C q' + G) and the unrolled solve"
+    )
     print(
-        f"# M, G, C (Plant.coriolis) and the unrolled solve, jitted together on an (n, {args.batch}) batch;"
+        f"# {what}, jitted together on an (n, {args.batch}) batch;"
         f" jax {jax.__version__}, {len(jax.devices())} CPU device(s), float64, no compilation cache"
     )
     print(f"{'n':>2}  {'way':<10}  {'trace s':<40}  {'compile s':<10}  step")
     for n in map(int, args.n.split(",")):
         for way in args.ways.split(","):
-            r = measure(n, way, args.batch, args.reps, args.sympy_limit)
+            r = measure(n, way, args.batch, args.reps, args.sympy_limit, args.feedforward)
             print(f"{n:>2}  {way:<10}  {r['trace']:<40}  {r['compile']:<10}  {r['step']}", flush=True)
 
 

@@ -25,6 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -408,7 +409,7 @@ def _rnea(chain: Chain, q, qd, qdd, theta, gravity: bool = True):
     ``qd``, ``qdd``: arrays (n, *batch), or None for zero (folded away while tracing)."""
     n = chain.n
     frames = _frames(chain, theta)
-    one = fusion.runtime_one(q[0])
+    one = fusion.runtime_one(jax.lax.stop_gradient(q[0]))  # a constant to every derivative: no tangent terms of its own
     g = _values(chain.gravity, theta) if gravity else _ZERO3
     w, wd, a = _ZERO3, _ZERO3, tuple(_neg(x) for x in g)
     fs, ns, rots = [], [], []
