@@ -17,6 +17,11 @@ scalar operations that XLA took minutes to compile under the Christoffel jvps.
 
     M = sum_j m_j Jv_j^T Jv_j + Jw_j^T R_j I_j R_j^T Jw_j
     G = dV/dq = -sum_j m_j Jv_j^T g            (so that M q'' + C q' + G = tau)
+
+:func:`chain_newton_euler` derives what a chain spec's Plant uses instead: the inverse dynamics
+M q'' + C q' + G by recursive Newton-Euler, its C q' + G, M column by column and G, on scalars
+with constants folded while tracing, so that neither the step nor the feedforward's time
+derivatives differentiate M.
 """
 
 from __future__ import annotations

@@ -60,11 +60,12 @@ def feedforward(plant: Plant, ref: Reference, theta0) -> Callable:
 
     A plant with ``inverse_dynamics`` gives the first three terms in one call, so F0' and F0''
     are jvps of it, never of M's Christoffel symbols."""
-    if plant.inverse_dynamics is not None:
+    inverse = plant.inverse_dynamics
+    if inverse is not None:
 
         def F0_id(t):
             qr, qr_d, qr_dd = time_derivatives(ref, t, 2)
-            return plant.inverse_dynamics(qr, qr_d, qr_dd, theta0) + plant.stiffness(theta0) * qr
+            return inverse(qr, qr_d, qr_dd, theta0) + plant.stiffness(theta0) * qr
 
         return F0_id
 
