@@ -13,9 +13,8 @@
 # J is a rotor inertia reflected through a gear ratio near 100 (about 5e-5 kg m^2 * 100^2), B a
 # viscous gear damping of a few N m s/rad. Replace them with identified values where known.
 # Masses m1..m7 are parameters (unperturbed here); no delayed terms, no disturbances.
-# Not yet practical to simulate: the engine's step on this 7-joint chain compiles for many minutes
-# (docs/performance.md, "Serial chains: how M and G are derived"); M, G and their check against Pinocchio
-# (tests/test_chain.py) are what it is for today.
+# The engine's step on this 7-joint chain (recursive Newton-Euler) compiles for minutes the first
+# time (docs/performance.md, "Serial chains by Newton-Euler"); conf/experiment/panda.yaml runs it.
 name: panda
 source: 'Franka Emika Panda: links, frames, masses and inertias from example-robot-data 6.0.0''s panda.urdf (panda_link0 to panda_link7, hand and fingers merged into link 7); K, J, B representative of harmonic-drive lightweight arms, not identified for the Panda (see the comment above)'
 n: 7
@@ -120,3 +119,5 @@ workspace:
 - [-2.8973, 2.8973]
 - [-0.0175, 3.7525]
 - [-2.8973, 2.8973]
+# No delayed terms (H1 = H2 = 0), so every A6 bound function is zero.
+h_bounds: {B11: "0", B12: "0", B21: "0", B22: "0", B23: "0", B24: "0"}

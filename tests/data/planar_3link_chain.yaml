@@ -44,3 +44,5 @@ links:
     - origin: {xyz: [l2, 0.0, 0.0], rpy: [0.0, 0.0, 0.0]}
       axis: [0.0, 0.0, 1.0]
       link: {mass: m3, com: ["l3/2", 0.0, 0.0], inertia: [0.0, "m3*l3**2/12", "m3*l3**2/12", 0.0, 0.0, 0.0]}
+# No delayed terms (H1 = H2 = 0), so every A6 bound function is zero.
+h_bounds: {B11: "0", B12: "0", B21: "0", B22: "0", B23: "0", B24: "0"}
