@@ -79,7 +79,8 @@ class Friction:
 class Plant:
     """Structure of an n-link flexible-joint robot: functions only, hashable, static under jit.
 
-    ``inertia(q, theta) -> M``, ``gravity(q, theta) -> G``; ``stiffness``, ``actuator_inertia``,
+    ``inertia(q, theta) -> M``, ``gravity(q, theta) -> G`` (and optionally ``bias``,
+    ``inverse_dynamics``, below); ``stiffness``, ``actuator_inertia``,
     ``damping`` map theta to the diagonals of K, J, B. ``h1(q1, q1d)`` and
     ``h2(q1, q1d, q2, q2d)`` take delayed states. ``d1``, ``d2`` take
     ``(q1d, q2d, s1, s2, sw, coef)``: velocities, velocity signs, square wave, coefficients.
@@ -99,6 +100,11 @@ class Plant:
     d2: Callable[..., Vector]
     square_wave_freq: float = 2.0  # sw = sgn(sin(w t)); switches at t = k pi / w
     friction: Friction | None = None  # joint friction opposing the motion (None: none)
+    # Optional faster forms of the link side (a serial chain's recursive Newton-Euler):
+    # ``bias(q, q', theta)`` = C(q, q') q' + G(q) and ``inverse_dynamics(q, q', q'', theta)`` =
+    # M q'' + C q' + G. None: C q' from M's Christoffel symbols, as for expression robots.
+    bias: Callable[[Vector, Vector, Array], Vector] | None = None
+    inverse_dynamics: Callable[[Vector, Vector, Vector, Array], Vector] | None = None
 
     # -- parameters -------------------------------------------------------------------------
     def theta(self, t, p: PlantParams) -> Array:
@@ -166,7 +172,10 @@ class Plant:
                 d1 = d1 - Friction.torque(self.friction.link(th), q1d)
             if self.friction.motor is not None:
                 d2 = d2 - Friction.torque(self.friction.motor(th), q2d)
-        q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
+        if self.bias is None:
+            q1dd = solve(M, -matvec(self.coriolis(q1, q1d, th), q1d) - self.gravity(q1, th) - h1 + spring + d1)  # (1)
+        else:
+            q1dd = solve(M, -self.bias(q1, q1d, th) - h1 + spring + d1)  # (1)
         q2dd = (self.saturate(u, p) + d2 - self.damping(th) * q2d - spring - h2) / self.actuator_inertia(th)  # (2)
         return q1dd, q2dd
 

@@ -396,10 +396,10 @@ def _robot(spec: _Spec, path: str) -> Robot:
     def plant(fixed):
         """The Plant with the parameters in ``fixed`` held at those values (the controller's model)."""
         bind = _binder(index, fixed)
-        inertia, gravity = (
+        inertia, gravity, bias, inverse = (
             _chain_fns(_chain(spec, links["chain"], n, P, index, fixed))
             if chain
-            else (_matrix_fn(M, qs, bind), _vector_fn(G, qs, bind))
+            else (_matrix_fn(M, qs, bind), _vector_fn(G, qs, bind), None, None)
         )
         pl = Plant(
             n=n,
@@ -415,6 +415,8 @@ def _robot(spec: _Spec, path: str) -> Robot:
             d2=_dist_fn(ds[1], qds, thds, C),
             square_wave_freq=sw_freq,
             friction=_friction_fn(friction, bind),
+            bias=bias,
+            inverse_dynamics=inverse,
         )
         return _keyed(pl, f"{_data_hash(spec.data)}:{sorted(fixed.items())!r}")
 
@@ -769,9 +771,10 @@ def _theta_fn(e: Expr, bind, used):
 
 
 def _chain_fns(chain):
-    from .chain import chain_dynamics
+    """M, G, C q' + G and the inverse dynamics of a chain, by Newton-Euler."""
+    from .chain import chain_newton_euler
 
-    return chain_dynamics(chain)
+    return chain_newton_euler(chain)
 
 
 # ---- checks at the nominal parameters -------------------------------------------------------
