@@ -1,6 +1,7 @@
 """Robot specs: the safe expression parser, the spec's validation, load_robot, and the paper's
 robots as specs."""
 
+import json
 import os
 
 import jax
@@ -246,17 +247,19 @@ def test_cli_refuses_a_bad_spec_file_and_an_unknown_robot(tmp_path, capsys):
 
 
 def test_check_without_A6_bounds_says_so(tmp_path, capsys):
+    """check records the gain-free bounds and the linearisation, and says the theorem is not evaluable."""
+    from fjtune.cli import main
+
     path = tmp_path / "specs" / "bench.yaml"
     path.parent.mkdir()
     path.write_text(yaml.safe_dump(one_link()))
     out = tmp_path / "run"
-    out.mkdir()
-    assert_refused(
-        ["check", "+experiment=single_link", f"plant.robot={path}", f"hydra.run.dir={out / 'x'}"],
-        "A6 bound functions not given in the spec: Theorem 3.1 cannot be evaluated",
-        out,
-        capsys,
-    )
+    main(["check", "+experiment=single_link", f"plant.robot={path}", f"hydra.run.dir={out}"])
+    assert "Theorem 3.1: not evaluable: the spec gives no h_bounds" in capsys.readouterr().out
+    rep = json.loads((out / "check.json").read_text())
+    assert rep["certified"] is None and rep["theorem31"] == "not evaluable: the spec gives no h_bounds"
+    assert rep["bounds"]["lambda_M"] == pytest.approx(1.1 * 0.5**2, rel=1e-12)  # m l^2 at m = 1.1
+    assert "spectral_abscissa" in rep["linearisation"]
 
 
 # ---- the controller's own model ------------------------------------------------------------

@@ -30,6 +30,7 @@ from jax.typing import ArrayLike
 from jaxtyping import Float
 
 from ..errors import FjtuneError
+from ..model import workspace
 from ..model.robots import Robot
 from .montecarlo import Ranges
 from .problem import SimParams, broadcast
@@ -153,13 +154,15 @@ def box_from(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montecarl
     return Box(tuple(groups), prefix)
 
 
-def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montecarlo", q_points: int = 17) -> None:
+def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montecarlo", q_points: int = 17) -> dict:
     """FjtuneError unless the model stays valid over the whole box: the joint stiffness K(theta)
     and the actuator inertia J(theta) positive and the link inertia M(q, theta) positive definite for every theta the perturbations
-    reach (theta0_j +- s |amp_j| max(|lo|, |hi|) of montecarlo.amp_factor) and every q on a
-    grid of ``q_points`` per joint over [-pi, pi]. The extremes are taken at the corners of the
-    parameters' box: exact where M and J are affine in the perturbed parameters (both of the
-    paper's examples: masses, inertias), where the smallest eigenvalue is concave in theta."""
+    reach (theta0_j +- s |amp_j| max(|lo|, |hi|) of montecarlo.amp_factor) and every q of the
+    robot's workspace (:func:`fjtune.model.workspace.q_points`: a grid of ``q_points`` per joint,
+    or for many joints samples plus a local descent of M's smallest eigenvalue). The extremes are
+    taken at the corners of the parameters' box: exact where M and J are affine in the perturbed
+    parameters (both of the paper's examples: masses, inertias), where the smallest eigenvalue is
+    concave in theta. Returns what was checked: the q points' record and M's smallest eigenvalue."""
     pl = base.plant
     amp = np.abs(np.asarray(pl.pert_amp, float)) * float(np.asarray(pl.scales)[0])
     reach = amp * max(abs(mc.amp_factor[0]), abs(mc.amp_factor[1]))
@@ -169,12 +172,21 @@ def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montec
     thetas = np.tile(theta0, (len(corners), 1))
     thetas[:, moving] += corners * reach[moving]
     n = robot.n
-    qs = np.array(list(itertools.product(np.linspace(-np.pi, np.pi, q_points), repeat=n)))
+    where = workspace.q_points(robot.workspace, n, q_points)
+    qs = where.points
     T, Q = np.repeat(thetas, len(qs), 0), np.tile(qs, (len(thetas), 1))  # every corner at every q
     J = np.asarray(robot.plant.actuator_inertia(jnp.asarray(thetas.T)))  # (n, corners)
     M = np.asarray(robot.plant.inertia(jnp.asarray(Q.T), jnp.asarray(T.T)))  # (n, n, N)
     M = np.moveaxis(M.reshape(n, n, -1), -1, 0)
     eig = np.linalg.eigvalsh(0.5 * (M + np.swapaxes(M, 1, 2))).min(axis=1)
+    if where.method == "sampled":  # descend from the worst (q, corner) pairs to a local minimum
+
+        def lam_min(q, th):
+            Mq = robot.plant.inertia(q, th)
+            return jnp.linalg.eigvalsh(0.5 * (Mq + Mq.T))[0]
+
+        worst = np.argsort(eig)[: workspace.LOCAL_STARTS]
+        eig = np.concatenate([eig, workspace.local_min(lam_min, Q[worst], where.ranges, T[worst])[1]])
     K = np.asarray(robot.plant.stiffness(jnp.asarray(thetas.T)))  # (n, corners)
     allowed = (
         "the box must keep the joint stiffness K > 0, the actuator inertia J > 0 and the inertia M positive "
@@ -190,6 +202,7 @@ def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montec
         raise FjtuneError(key, list(mc.amp_factor), f"{allowed}; J{j + 1} = {J[j, c]:.3g} at a corner of the box")
     if np.any(eig <= 0):
         raise FjtuneError(key, list(mc.amp_factor), f"{allowed}; M has eigenvalue {eig.min():.3g} at a corner")
+    checked = {"q": where.record(), "min_eig_M": float(eig.min())}
     friction = robot.plant.friction
     sides = [] if friction is None else [(k, getattr(friction, k)) for k in ("link", "motor")]
     for side, fn in sides:
@@ -205,3 +218,4 @@ def check_valid(robot: Robot, base: SimParams, mc: Ranges, prefix: str = "montec
                 f"perturbations reach; (coulomb, viscous, width) per joint at a corner: "
                 f"{np.round(fc[:, :, int(np.argmax(bad))].T, 6).tolist()}",
             )
+    return checked

@@ -7,18 +7,30 @@ For a batch of gain vectors (sweeps)::
     out["certified"], out["min_ratio"], out["mu"]
 """
 
-from .bounds import NO_H_BOUNDS, Bounds, HBounds, bounds_from_config, check_h_bounds, compute_bounds, h_bounds_of
+from .bounds import (
+    NO_H_BOUNDS,
+    NOT_EVALUABLE,
+    Bounds,
+    HBounds,
+    bounds_from_config,
+    check_h_bounds,
+    compute_bounds,
+    h_bounds_of,
+    theory_unavailable,
+)
 from .chain import CONDITION_NAMES, CONSTANT_NAMES, certify, evaluate, k02_interval
 from .search import min_gains_joint, search_constants, sequential_gains
 
 __all__ = [
     "NO_H_BOUNDS",
+    "NOT_EVALUABLE",
     "Bounds",
     "HBounds",
     "bounds_from_config",
     "check_h_bounds",
     "compute_bounds",
     "h_bounds_of",
+    "theory_unavailable",
     "CONDITION_NAMES",
     "CONSTANT_NAMES",
     "certify",

@@ -2,7 +2,9 @@
 
 Every bound is a supremum of the configured model, computed here, never typed in:
 over time on a dense grid of the common period of all perturbations and the reference, and
-over configurations q on a grid of the robot's workspace ([-pi, pi]^n unless its spec says). Norms are Euclidean for
+over configurations q of the robot's workspace ([-pi, pi]^n unless its spec says): a grid, with
+each sup's Lipschitz margin, or for many joints samples plus local searches
+(:mod:`fjtune.model.workspace`; :func:`bound_methods` says which). Norms are Euclidean for
 vectors and induced 2-norms for matrices; K, J, B are diagonal.
 
 The region constants M1, M2, M3 use the mean-value decomposition of eq. (9):
@@ -30,6 +32,7 @@ from jaxtyping import Array, Float
 
 from ..config import Config, problem_from
 from ..errors import FjtuneError
+from ..model import workspace
 from ..model.plant import Plant
 from ..model.reference import feedforward, reference_sample, time_derivatives
 from ..model.robots import Robot
@@ -65,6 +68,7 @@ class HBounds:
 
 
 NO_H_BOUNDS = "A6 bound functions not given in the spec: Theorem 3.1 cannot be evaluated"
+NOT_EVALUABLE = "not evaluable: the spec gives no h_bounds"  # what every verb records in place of the theorem
 
 
 def h_bounds_of(robot: Robot) -> HBounds:
@@ -72,6 +76,11 @@ def h_bounds_of(robot: Robot) -> HBounds:
     if robot.h_bounds is None:
         raise FjtuneError(f"robot[{robot.name}].h_bounds", None, NO_H_BOUNDS)
     return HBounds(*robot.h_bounds)
+
+
+def theory_unavailable(robot: Robot) -> str | None:
+    """Why Theorem 3.1 cannot be evaluated on ``robot`` (:data:`NOT_EVALUABLE`), or None when it can."""
+    return NOT_EVALUABLE if robot.h_bounds is None else None
 
 
 def check_h_bounds(robot: str, hb: HBounds) -> None:
@@ -165,13 +174,6 @@ def time_grid(params: SimParams, points: int, horizon: float | None) -> Float[Ar
     return jnp.linspace(0.0, horizon_of(params, horizon), points, endpoint=False)
 
 
-def q_grid(workspace, points: int) -> Float[Array, "Q n"]:
-    """Product grid of the joint ranges ``workspace`` ((lo, hi) per joint; an odd ``points``
-    on [-pi, pi] holds q = 0 and +-pi)."""
-    axes = [np.linspace(lo, hi, points) for lo, hi in workspace]
-    return jnp.asarray(np.array(list(itertools.product(*axes))))
-
-
 # ---- the gain-free bounds -----------------------------------------------------------------------
 
 PLANT_NAMES = (
@@ -221,7 +223,8 @@ class Bounds:
     dG: Float[Array, " T"]  # sup_q |dG/dq|
     dB_J: Float[Array, "T n"]  # dB / J
     dK_J: Float[Array, "T n"]  # dK / J
-    hb: HBounds = dataclasses.field(metadata=dict(static=True))
+    q_margin: Float[Array, "7"]  # Lipschitz margins of the LINK_NAMES sups over a q grid (zeros: sampled)
+    hb: HBounds | None = dataclasses.field(metadata=dict(static=True))  # None: the spec gives no h_bounds
 
     def named(self) -> dict[str, float]:
         """Plant and reference bounds by the spec's names."""
@@ -235,36 +238,74 @@ class Bounds:
         return dataclasses.replace(self, **{k: cut(getattr(self, k)) for k in names})
 
 
-def _link_sups(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"]) -> Float[Array, "7"]:
-    """Sups over the q grid at one time: (lam_min, lam_max, |dM/dt|, dM, gam, dgam, dG)."""
+LINK_NAMES = ("lambda_m", "lambda_M", "lambda_Mdot", "dM", "gam", "dgam", "dG")  # the q-dependent sups
+
+
+def _link_values(plant: Plant, theta, theta_dot, q: Float[Array, " n"]) -> Float[Array, "7"]:
+    """At one q and time: (lam_min, lam_max, |dM/dt|, dM, gam, dgam, dG) of LINK_NAMES."""
     n = plant.n
     E = jnp.eye(n)
 
     def coriolis_cols(q):  # (j, n, n): C(q, e_j)
         return jax.vmap(lambda e: plant.coriolis(q, e, theta))(E)
 
-    def at(q):
-        M = plant.inertia(q, theta)
-        lo, hi = sym_eig_range(M)
-        Mt = jax.jvp(lambda th: plant.inertia(q, th), (theta,), (theta_dot,))[1]
-        dM = jax.jacfwd(plant.inertia)(q, theta)  # [a, b, i]
-        C = coriolis_cols(q)
-        dC = jax.jacfwd(coriolis_cols)(q)  # [j, a, b, i]
-        sq = lambda mats: jnp.sqrt(jnp.sum(jax.vmap(spectral_norm)(mats) ** 2))
-        return jnp.stack(
-            [
-                lo,
-                hi,
-                spectral_norm(Mt),
-                sq(jnp.moveaxis(dM, -1, 0)),
-                sq(C),
-                sq(jnp.moveaxis(dC, -1, 1).reshape(-1, n, n)),
-                spectral_norm(jax.jacfwd(plant.gravity)(q, theta)),
-            ]
-        )
+    M = plant.inertia(q, theta)
+    lo, hi = sym_eig_range(M)
+    Mt = jax.jvp(lambda th: plant.inertia(q, th), (theta,), (theta_dot,))[1]
+    dM = jax.jacfwd(plant.inertia)(q, theta)  # [a, b, i]
+    C = coriolis_cols(q)
+    dC = jax.jacfwd(coriolis_cols)(q)  # [j, a, b, i]
+    sq = lambda mats: jnp.sqrt(jnp.sum(jax.vmap(spectral_norm)(mats) ** 2))
+    return jnp.stack(
+        [
+            lo,
+            hi,
+            spectral_norm(Mt),
+            sq(jnp.moveaxis(dM, -1, 0)),
+            sq(C),
+            sq(jnp.moveaxis(dC, -1, 1).reshape(-1, n, n)),
+            spectral_norm(jax.jacfwd(plant.gravity)(q, theta)),
+        ]
+    )
 
-    v = jax.vmap(at)(qs)
-    return jnp.concatenate([v[:, :1].min(0), v[:, 1:].max(0)])
+
+def _link_sups(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"], grid_shape) -> Float[Array, "14"]:
+    """Sups over the q points at one time (lam_min's inf), then, when the points are a product
+    grid of ``grid_shape``, each one's Lipschitz margin: half the sum over joints of the largest
+    change between neighbours (the true sup exceeds the grid's by about that; zeros otherwise)."""
+    v = jax.vmap(lambda q: _link_values(plant, theta, theta_dot, q))(qs)
+    sups = jnp.concatenate([v[:, :1].min(0), v[:, 1:].max(0)])
+    if grid_shape is None:
+        return jnp.concatenate([sups, jnp.zeros_like(sups)])
+    g = v.reshape(*grid_shape, v.shape[-1])
+    steps = [jnp.abs(jnp.diff(g, axis=i)).reshape(-1, v.shape[-1]).max(0) for i in range(len(grid_shape))]
+    return jnp.concatenate([sups, 0.5 * sum(steps)])
+
+
+def _local_extremes(plant: Plant, params: SimParams, ts, where: workspace.QPoints) -> np.ndarray:
+    """For sampled q points: per LINK_NAMES quantity, local searches from its worst samples
+    (on a coarse subset of the time grid, at the time of each) and their end points."""
+    p = params.plant
+    tc = ts[:: max(1, len(ts) // 32)]
+    theta = jax.vmap(lambda t: plant.theta(t, p))(tc)
+    theta_dot = jax.vmap(lambda t: jax.jvp(lambda s: plant.theta(s, p), (t,), (jnp.ones_like(t),))[1])(tc)
+    qs = jnp.asarray(where.points)
+    vals = jax.jit(jax.vmap(lambda th, thd: jax.vmap(lambda q: _link_values(plant, th, thd, q))(qs)))(
+        theta, theta_dot
+    )  # (Tc, Q, 7)
+    starts, aux = [], []
+    for j in range(len(LINK_NAMES)):
+        flat = np.asarray((1.0 if j == 0 else -1.0) * vals[..., j]).ravel()  # lam_min is an inf, the others sups
+        it, iq = np.unravel_index(np.argsort(flat)[: workspace.LOCAL_STARTS], vals.shape[:2])
+        starts.append(where.points[iq])
+        aux.append((np.asarray(theta)[it], np.asarray(theta_dot)[it], np.full(len(it), j)))
+    th, thd, js = (np.concatenate(a) for a in zip(*aux))
+
+    def f(q, a):  # one program for every quantity: the index rides along with the start
+        v = _link_values(plant, a[0], a[1], q)[a[2]]
+        return jnp.where(a[2] == 0, v, -v)
+
+    return workspace.local_min(f, np.vstack(starts), where.ranges, (th, thd, js))[0]
 
 
 def _disturbance_bounds(plant: Plant, coef, s_d) -> Float[Array, "2 3"]:
@@ -307,12 +348,24 @@ def compute_bounds(
 ) -> Bounds:
     """Levels P, r and I of the chain for one configured closed loop (gain-free)."""
     ts = time_grid(params, time_points, horizon)
-    qs = q_grid(robot.workspace or ((-math.pi, math.pi),) * robot.n, q_points)
-    return _compute_bounds(robot.plant, h_bounds_of(robot), params, jnp.asarray(tau_bar, float), ts, qs)
+    where = workspace.q_points(robot.workspace, robot.n, q_points)
+    qs, shape = where.points, (q_points,) * robot.n  # the grid's shape, for its Lipschitz margins
+    if where.method == "sampled":
+        qs = np.vstack([qs, _local_extremes(robot.plant, params, ts, where)])
+    hb = None if robot.h_bounds is None else h_bounds_of(robot)
+    return _compute_bounds(
+        robot.plant,
+        hb,
+        shape if where.method == "grid" else None,
+        params,
+        jnp.asarray(tau_bar, float),
+        ts,
+        jnp.asarray(qs),
+    )
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _compute_bounds(plant: Plant, hb: HBounds, params: SimParams, tau_bar, ts, qs) -> Bounds:
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _compute_bounds(plant: Plant, hb: HBounds | None, grid_shape, params: SimParams, tau_bar, ts, qs) -> Bounds:
     p, ref = params.plant, params.ref
     n = plant.n
     th0 = p.theta0
@@ -329,7 +382,7 @@ def _compute_bounds(plant: Plant, hb: HBounds, params: SimParams, tau_bar, ts, q
     K0i = lambda v: v / K0
     vnorm = lambda v: jnp.linalg.norm(v, axis=-1)
 
-    link = jax.lax.map(lambda a: _link_sups(plant, *a, qs), (theta, theta_dot), batch_size=256)  # type: ignore[call-arg]  # a: (theta, theta_dot)
+    link = jax.lax.map(lambda a: _link_sups(plant, *a, qs, grid_shape), (theta, theta_dot), batch_size=256)  # type: ignore[call-arg]  # a: (theta, theta_dot)
     # -dFd - dK qr + dK K0^-1 F0 = -(F(theta_t) - F(theta0)) + dK K0^-1 F0, F incl. K qr (eq. 10)
     eps1_t = -(F_pert - rs.F0) + dK * K0i(rs.F0)
     # Delta F4 at zero errors (28): xh4 = K0^-1 F0', x1 = qr, x3 = K0^-1 F0
@@ -400,6 +453,7 @@ def _compute_bounds(plant: Plant, hb: HBounds, params: SimParams, tau_bar, ts, q
         dG=link[:, 6],
         dB_J=dB / J,
         dK_J=dK / J,
+        q_margin=link[:, 7:].max(0),
         hb=hb,
     )
 
@@ -444,6 +498,8 @@ def region_constants(b: Bounds, k1, r1, r2) -> Float[Array, "3"]:
 
 def b_constants(b: Bounds, ranges: Float[Array, "4"]) -> Float[Array, "6"]:
     """b11, b12, b21, b22, b23, b24: the A6 functions at the region's ranges, times the H scale."""
+    if b.hb is None:
+        raise FjtuneError("robot.h_bounds", None, NO_H_BOUNDS)
     return b.s_h * b.hb(ranges)
 
 
@@ -460,6 +516,43 @@ def eps45(b: Bounds, k2) -> Scalar:
 def eps6(b: Bounds, k3) -> Scalar:
     """sup_t |k3 J^-1 dB - J^-1 dK| (coefficient of xb3 in Delta F4, F7)."""
     return _diag_norm(k3 * b.dB_J - b.dK_J).max()
+
+
+# ---- how each bound was found ---------------------------------------------------------------------
+
+Q_FREE_NAMES = ("lambda_K", "lambda_K0inv", "lambda_Jinv", "lambda_dJB", "epsK", "epsJ", "eps1", "eps2", "eps3", "eps7")
+
+
+def bound_methods(robot: Robot, b: Bounds, q_points: int) -> dict:
+    """check.json's account of the bounds: which sups over q are proven (a grid, the true sup at
+    most the Lipschitz margin above the value) and which estimated (samples plus local searches),
+    and that the rest do not depend on q or are the spec's expressions (A6)."""
+    where = workspace.q_points(robot.workspace, robot.n, q_points)
+    grid = where.method == "grid"
+    margins = dict(zip(LINK_NAMES, (float(m) for m in np.asarray(b.q_margin))))
+    over_q = {
+        name: {"lipschitz_margin": margins[name]} if grid else {"local_searches": workspace.LOCAL_STARTS}
+        for name in LINK_NAMES
+    }
+    status = "proven" if grid else "estimated"
+    return {
+        "q": where.record(),
+        "over_q": over_q,
+        "proven": [*(LINK_NAMES if grid else ()), *Q_FREE_NAMES, *(B_NAMES if b.hb is not None else ())],
+        "estimated": [] if grid else list(LINK_NAMES),
+        "note": (
+            f"sups over q ({', '.join(LINK_NAMES)}; dM..dG enter M1, M2, M3) {status}: "
+            + (
+                "on the grid, each true sup at most its lipschitz_margin (half the largest neighbour "
+                "changes summed over joints) beyond it"
+                if grid
+                else "the largest over the samples and local maximisations from the worst of them"
+            )
+            + "; K, J, B and the feedforward terms do not depend on q; A6 (B11..B24): "
+            + ("the spec's h_bounds expressions" if b.hb is not None else NOT_EVALUABLE)
+            + "; every sup over time is over the time grid"
+        ),
+    }
 
 
 # ---- from a config --------------------------------------------------------------------------------

@@ -14,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, gains_of
+from ..config import Config, gains_of, robot_of
 from ..sim.problem import GAIN_NAMES
-from .bounds import INITIAL_NAMES, PLANT_NAMES, REFERENCE_NAMES, bounds_from_config
+from .bounds import INITIAL_NAMES, NOT_EVALUABLE, PLANT_NAMES, REFERENCE_NAMES, bound_methods, bounds_from_config
 from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, evaluate, precondition_names
 from .search import min_gains_joint, search_constants, sequential_gains
 
@@ -165,8 +165,26 @@ def mode_point(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dic
 
 
 def certificate(cfg: Config) -> dict:
-    """check.json's record: every level of the chain at the mode's gains and constants."""
+    """check.json's record: every level of the chain at the mode's gains and constants; on a
+    robot whose spec gives no h_bounds, the gain-free bounds and why the chain stops there."""
     bounds = bounds_from_config(cfg)
+    methods = bound_methods(robot_of(cfg), bounds, cfg.check.q_grid)
+    if bounds.hb is None:
+        return dict(
+            experiment=cfg.name,
+            robot=cfg.plant.robot,
+            mode=cfg.check.mode,
+            delta_mode=cfg.check.delta_mode,
+            verbatim=cfg.check.verbatim,
+            fixes_not_applied=list(FIXES_OFF_IN_VERBATIM) if cfg.check.verbatim else [],
+            certified=None,
+            theorem31=NOT_EVALUABLE,
+            gains=dict(zip(GAIN_NAMES, map(_num, gains_of(cfg)))),
+            tau_bar=[_num(v) for v in np.asarray(bounds.tau_bar)],
+            bounds=bounds.named(),
+            initial={n: _num(bounds.initial[n]) for n in INITIAL_NAMES},
+            bound_methods=methods,
+        )
     k, c, extra = mode_point(cfg, bounds, jnp.asarray(gains_of(cfg)), constants_of(cfg))
     out = evaluate(bounds, k, c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
     if cfg.controller.kind != "observer":
@@ -174,7 +192,7 @@ def certificate(cfg: Config) -> dict:
             f"controller.kind={cfg.controller.kind}: Theorem 3.1 is about the observer "
             "controller; checked for it with these gains"
         )
-    return record(cfg, bounds, k, c, out, extra)
+    return record(cfg, bounds, k, c, out, extra | {"bound_methods": methods})
 
 
 # ---- the table -----------------------------------------------------------------------------------
@@ -204,6 +222,10 @@ def certificate_table(rep: dict) -> str:
         _line("plant", {k: b[k] for k in PLANT_NAMES}),
         _line("reference", {k: b[k] for k in REFERENCE_NAMES}),
         _line("initial", rep["initial"]),
+    ]
+    if rep["certified"] is None:
+        return "\n".join([*L, _line("gains", rep["gains"]), "", f"Theorem 3.1: {rep['theorem31']}"])
+    L += [
         _line("gains", rep["gains"]),
         _line("constants", rep["constants"]) + f"  ({rep['constants_source']})",
         _line("weights", rep["weights"]),

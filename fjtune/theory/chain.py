@@ -71,7 +71,7 @@ def v_max(b: Bounds, k1, c: Float[Array, "22"]) -> Scalar:
     xb2 = b.v0 + k1 * b.u0
     e2 = xb2 - b.eta10
     quad = xb2 @ b.M_init @ xb2 + e2 @ b.M_init @ e2
-    b0 = b.s_h * b.hb(b.x0_norms)  # the B's at the initial state (constant history)
+    b0 = b_constants(b, b.x0_norms)  # the B's at the initial state (constant history)
     P11, P21, P2 = lk_integrands(b0, b.x0_norms)
     V_P0 = 0.5 * beta2 / k1**2 * (b.tau_bar[0] * P11 + b.tau_bar[1] * P21) + 0.5 * beta6 * b.tau_bar[1] * P2
     return (

@@ -15,13 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, settings_from
+from ..config import Config, robot_of, settings_from
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
 from ..sim.problem import SimParams, SimSettings, StepControl, broadcast, with_each_gains
 from ..sim.simulate import simulate
-from ..theory import CONDITION_NAMES, bounds_from_config, evaluate
+from ..theory import CONDITION_NAMES, bounds_from_config, evaluate, theory_unavailable
 from ..theory.certificate import constants_of
 
 HELDOUT_KEYS = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate")
@@ -126,7 +126,11 @@ def shortfall(goals, heldout: dict) -> dict[str, float]:
 
 def theorem_beside(cfg: Config, gains: dict[str, np.ndarray]) -> dict[str, dict]:
     """Theorem 3.1's check for each gain set (the configured free constants and delta mode):
-    certified, the chain's smallest ratio (certified iff > 1) and the conditions that fail."""
+    certified, the chain's smallest ratio (certified iff > 1) and the conditions that fail; on a
+    robot whose spec gives no h_bounds, certified None and why (the bounds are not computed)."""
+    why = theory_unavailable(robot_of(cfg))
+    if why is not None:
+        return {label: {"certified": None, "min_ratio": None, "failing": [], "note": why} for label in gains}
     bounds = bounds_from_config(cfg)
     c = constants_of(cfg)
     out = {}

@@ -16,7 +16,7 @@ from ..config import Config, params_from, problem_from, require_choice, require_
 from ..config import validate as validate_config
 from ..errors import FjtuneError
 from ..io import write_json
-from ..theory.bounds import check_h_bounds, h_bounds_of, min_time_points
+from ..theory.bounds import check_h_bounds, h_bounds_of, min_time_points, theory_unavailable
 from ..theory.certificate import CHECK_MODES, certificate, certificate_table
 from ..theory.chain import CONSTANT_NAMES, DELTA_MODES
 from ..theory.linear import linearise
@@ -67,7 +67,8 @@ def validate(cfg: Config) -> None:
             f"must be >= {need} to resolve the fastest sinusoid over the window (or shorten check.horizon)",
         )
     robot = robot_of(cfg)
-    check_h_bounds(robot.name, h_bounds_of(robot))
+    if theory_unavailable(robot) is None:  # without h_bounds check records the bounds and says why it stops
+        check_h_bounds(robot.name, h_bounds_of(robot))
 
 
 def linear_line(lin: dict) -> str:

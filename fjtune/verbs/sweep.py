@@ -21,7 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ..config import Config
+from ..config import Config, robot_of
 from ..config.compose import overrides_of
 from ..errors import FjtuneError
 from ..io import check_writable, save_figure, write_json, write_text
@@ -38,6 +38,7 @@ from ..study.sweep import compute, merged, plan, prepare
 from ..study.tables import bands, csv_text, point_rows, sample_ids, sample_rows
 from ..study.theory_columns import with_theory
 from ..study.timing import measured
+from ..theory import theory_unavailable
 
 
 def validate(cfg: Config) -> None:
@@ -152,6 +153,7 @@ def main(cfg: Config, outdir: Path) -> dict:
         "backend": jax.default_backend(),
         "jax_cache_dir": jax.config.jax_compilation_cache_dir,  # type: ignore[attr-defined]  # a config option
         "summary": summarize(results) | statements(results, s.confidence, s.failure_level),
+        "theory_columns": theory_unavailable(robot_of(cfg)) or "certified, min_ratio, mu in summary.csv",
         "confidence": s.confidence,
         "failure_level": s.failure_level,
         "plan": planned,

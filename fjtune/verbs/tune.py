@@ -626,7 +626,9 @@ def summary(name: str, out: dict, start, tuned) -> str:
         )
     th = out["tuned"]["theorem31"]
     lines.append(
-        f"  Theorem 3.1 at the tuned gains: {'certified' if th['certified'] else 'not certified'} "
+        f"  Theorem 3.1 at the tuned gains: {th['note']}"
+        if th["certified"] is None
+        else f"  Theorem 3.1 at the tuned gains: {'certified' if th['certified'] else 'not certified'} "
         f"(smallest ratio {th['min_ratio']:.3g}; start {out['initial']['theorem31']['min_ratio']:.3g})"
     )
     r = out["ratio"]
