@@ -167,6 +167,28 @@ def test_the_verb_reproduces_the_library_bit_for_bit(found, verb_run):
             assert t[k] == c[k] or (t[k] is None and not np.isfinite(c[k])), (f, k)  # every digit (JSON: inf as null)
 
 
+# Sequential stopping: 16 draws in 2 looks of 8 at level 0.2, confidence 0.9 (0.95 a look): 8 failures
+# of 8 decide "fails" at the first look, a passing factor needs 14 failure-free draws (the second).
+LOOKS = ("margin.draws=16", "margin.looks=2", "sweep.failure_level=0.2")
+
+
+def test_sequential_stopping_saves_draws_and_keeps_the_fixed_verdicts(found):
+    over = [o for o in SMALL if o.split("=")[0] not in {k.split("=")[0] for k in LOOKS}]
+    problem = fjtune.load(EXPERIMENT, *LINEAR, *over, *LOOKS)
+    cfg = problem.config
+    seq = margin(problem, cfg.montecarlo, step_control_from(cfg, verify_default=True), "tau1", search_of(cfg))
+    b, fixed = seq.failure, found.failure
+    assert (b.passes, b.fails, b.reason) == (fixed.passes, fixed.fails, fixed.reason)
+    assert list(seq.results) == list(found.results)  # the same factors, batch by batch
+    for f, r in seq.results.items():
+        n = len(r["status"])
+        assert n == (8 if Status.is_failure(r["status"]).all() else 16), f  # decided fails at look 1
+        for k in ("status", "ultimate_bound"):  # the first draws: bit for bit those of the fixed design's batch
+            np.testing.assert_array_equal(r[k][:4], found.results[f][k], err_msg=f"{f} {k}")
+    assert seq.counts(b.fails)["decision"] == "above" and seq.counts(b.passes)["decision"] == "below"
+    assert seq.members == sum(len(r["status"]) for r in seq.results.values()) < 16 * len(seq.results)
+
+
 def test_the_replayed_failing_plant_fails_with_simulate(verb_run):
     _, rec = verb_run
     replay = rec["replay"]
@@ -211,6 +233,11 @@ BAD = {
         ["margin.draws=3", "sweep.failure_level=0.05", "sweep.confidence=0.95"],
         "margin.draws=3: cannot decide any factor: with no failure, 59 draws",
     ),
+    "budget with looks": (
+        ["margin.draws=64", "margin.looks=4", "sweep.failure_level=0.05", "sweep.confidence=0.95"],
+        "margin.draws=64: cannot decide any factor: with no failure, 86 draws in margin.looks=4 looks",
+    ),
+    "looks": (["margin.looks=5"], "margin.looks=5: must be <= margin.draws=4"),
     # the same delay buffer as the fixture's (the longest delay reachable: 0.056 s), so no new programs
     "fails at 1": ([f"plant.tau1={2.8 * BASE_TAU1}", "margin.stop=4", "margin.max_factor=4"], "the margin is below 1"),
 }

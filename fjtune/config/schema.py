@@ -366,6 +366,9 @@ class MarginConfig:
     # stiffness (the plant's K divided by the factor) | any per-member key (a sweep axis key)
     direction: str = "delays"
     draws: int = 64  # Monte-Carlo draws per factor, the same plants at every factor
+    # 1: every factor gets every draw. L > 1: the draws in L looks of ceil(draws / L), and a factor
+    # stops once decided (Bonferroni over the L looks: deciding "passes" needs more draws).
+    looks: int = 1
     batch: int = 12  # factors simulated together in one batch
     start: float = 1.0  # the first batch spans start .. stop geometrically; start is the smallest factor tried
     stop: float = 8.0

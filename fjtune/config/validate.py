@@ -98,9 +98,11 @@ def _margin(c: Config) -> None:
         raise FjtuneError("margin.stop", m.stop, f"must be > margin.start={m.start} (the first batch spans them)")
     if m.max_factor < m.stop:
         raise FjtuneError("margin.max_factor", m.max_factor, f"must be >= margin.stop={m.stop}")
-    for k, least in (("draws", 1), ("batch", 2), ("rounds", 1)):
+    for k, least in (("draws", 1), ("batch", 2), ("rounds", 1), ("looks", 1)):
         if getattr(m, k) < least:
             raise FjtuneError(f"margin.{k}", getattr(m, k), f"must be an integer >= {least}")
+    if m.looks > m.draws:
+        raise FjtuneError("margin.looks", m.looks, f"must be <= margin.draws={m.draws}: each look draws at least one")
     if m.bound_max is not None:
         require_positive("margin.bound_max", m.bound_max)
 

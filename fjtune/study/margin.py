@@ -15,7 +15,13 @@ factor's failure probability is decided against the level with its Clopper-Pears
 (:func:`fjtune.study.statements.point_decisions`), then the next batch spans the bracket between
 the largest factor decided "passes" below the first decided "fails" and that one, until the
 bracket is within ``rtol`` or a batch decides nothing new inside it (the draws cannot decide
-there). A factor at which the model is invalid (K, J not positive, M not positive definite over
+there). With ``looks`` L > 1 a batch's draws come in L looks of ceil(draws / L), as a sequential
+sweep's do (:mod:`fjtune.study.sequential`): after each look a factor decided above or below the
+level (Bonferroni-corrected over the L planned looks) stops drawing, and the next look draws the
+next draws of the factors still undecided, in one batch. Draw j is the same plant whichever look
+simulates it and the engine's bits do not depend on the batch around a member, so the verdicts
+are those of the fixed design's first draws, and the schedule, a function of them, is the same on
+every run. A factor at which the model is invalid (K, J not positive, M not positive definite over
 the draws' box) is never simulated: it ends the search there, with the reason.
 
 The answer is an interval (:class:`Margin`): the factor that passes, the factor that fails, and
@@ -44,6 +50,7 @@ from ..sim.uncertainty import check_valid
 from .axes import KEYS, SETTERS
 from .confidence import (
     Decision,
+    bonferroni,
     clopper_pearson,
     decide_quantile,
     failure_upper_bound,
@@ -131,9 +138,10 @@ def check_direction(member: SimParams, keys: tuple[str, ...]) -> None:
             )
 
 
-def draws_to_decide(level: float, confidence: float) -> int:
-    """The fewest draws with which a factor can be decided "passes" (none of them failing)."""
-    return int(samples_needed(level, 1.0 - confidence))
+def draws_to_decide(level: float, confidence: float, looks: int = 1) -> int:
+    """The fewest draws with which a factor can be decided "passes" (none of them failing), its
+    test at each of ``looks`` looks at the Bonferroni-corrected confidence."""
+    return int(samples_needed(level, 1.0 - float(bonferroni(confidence, looks))))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,15 +160,22 @@ class Search:
     confidence: float = 0.95
     bound_max: float | None = None  # the performance margin's bound on the ultimate bound's p95
     seed: int = 0
+    looks: int = 1  # sequential stopping: the draws in this many looks (1: every factor gets every draw)
+
+    @property
+    def per_look(self) -> int:
+        return math.ceil(self.draws / self.looks)
 
     def check(self) -> None:
-        """FjtuneError where the draws cannot decide any factor (the config layer checks the rest)."""
-        need = draws_to_decide(self.level, self.confidence)
-        if failure_upper_bound(0, self.draws, self.confidence) >= self.level:
+        """FjtuneError where the looks cannot be kept or the draws cannot decide any factor (the
+        config layer checks the rest)."""
+        need = draws_to_decide(self.level, self.confidence, self.looks)
+        if failure_upper_bound(0, self.draws, bonferroni(self.confidence, self.looks)) >= self.level:
+            looks = f" in margin.looks={self.looks} looks" if self.looks > 1 else ""
             raise FjtuneError(
                 "margin.draws",
                 self.draws,
-                f"cannot decide any factor: with no failure, {need} draws "
+                f"cannot decide any factor: with no failure, {need} draws{looks} "
                 f"are needed to decide failure probability < sweep.failure_level={self.level:g} at "
                 f"sweep.confidence={self.confidence:g}",
             )
@@ -244,6 +259,7 @@ def failure_decision(r: dict, s: Search) -> int:
             len(status),
             s.level,
             s.confidence,
+            s.looks,
         )
     )
 
@@ -259,6 +275,9 @@ def bound_decision(r: dict, s: Search) -> int:
     below = decide_quantile(pessimistic, P95, s.bound_max, s.confidence) == Decision.BELOW
     above = decide_quantile(optimistic, P95, s.bound_max, s.confidence) == Decision.ABOVE
     return int(Decision.BELOW if below else Decision.ABOVE if above else Decision.UNDECIDED)
+
+
+RESULT_NAMES = ("status", "ultimate_bound", "dt", "verified")
 
 
 class _Study:
@@ -309,14 +328,31 @@ class _Study:
             return False
         return True
 
-    def run(self, factors: list[float]) -> None:
-        """Simulate the factors not yet simulated, as one batch."""
-        todo = [f for f in factors if f not in self.results]
-        if not todo:
-            return
-        N, F = self.s.draws, len(todo)
-        tiled = jax.tree.map(lambda a: jnp.tile(a, (F,) + (1,) * (a.ndim - 1)), self.drawn)
-        batch = scaled(tiled, self.keys, np.repeat(np.asarray(todo, float), N))
+    def drawn_of(self, f: float) -> int:
+        return len(self.results[f]["status"]) if f in self.results else 0
+
+    def run(self, factors: list[float], every_draw: bool = False) -> None:
+        """Simulate the factors' next draws, look by look (module docstring), each look's as one
+        batch, until each factor is decided or has every draw; ``every_draw``: every draw of
+        each factor, decided or not (the performance margin's quantile asks for them all)."""
+        s = self.s
+        while True:
+            todo = {}  # factor -> its draws to simulate at this look
+            for f in factors:
+                n = self.drawn_of(f)
+                if n >= s.draws or (
+                    n and not every_draw and failure_decision(self.results[f], s) != Decision.UNDECIDED
+                ):
+                    continue
+                todo[f] = np.arange(n, s.draws if every_draw else min(n + s.per_look, s.draws))
+            if not todo:
+                return
+            self._simulate(todo)
+
+    def _simulate(self, todo: dict[float, np.ndarray]) -> None:
+        ids = np.concatenate(list(todo.values()))
+        factors = np.concatenate([np.full(len(j), f) for f, j in todo.items()])
+        batch = scaled(jax.tree.map(lambda a: a[ids], self.drawn), self.keys, factors)
         res = simulate(
             self.problem.robot,
             batch,
@@ -326,16 +362,18 @@ class _Study:
             memory_budget_mb=self.memory_budget_mb,
             dtype=self.problem.dtype,
         )
-        self.members += F * N
-        for i, f in enumerate(todo):
-            self.results[f] = {
-                k: np.asarray(res.metrics[k][i * N : (i + 1) * N])
-                for k in ("status", "ultimate_bound", "dt", "verified")
-            }
+        self.members += len(ids)
+        start = 0
+        for f, j in todo.items():
+            got = {k: np.asarray(res.metrics[k][start : start + len(j)]) for k in RESULT_NAMES}
+            start += len(j)
+            before = self.results.get(f)
+            self.results[f] = got if before is None else {k: np.concatenate([before[k], got[k]]) for k in got}
 
 
-def _multisection(study: _Study, decide: Callable[[dict], int], criterion: str) -> Bracket:
-    """The bracket of one criterion (module docstring); factors geometric in each batch."""
+def _multisection(study: _Study, decide: Callable[[dict], int], criterion: str, every_draw: bool = False) -> Bracket:
+    """The bracket of one criterion (module docstring); factors geometric in each batch.
+    ``every_draw``: the criterion decides factors with every draw only (run so)."""
     s = study.s
     rounds: list[list[float]] = []
     factors = [float(f) for f in np.geomspace(s.start, s.stop, s.batch)]
@@ -346,9 +384,11 @@ def _multisection(study: _Study, decide: Callable[[dict], int], criterion: str) 
             if not study.valid(f):
                 break  # every larger factor of the batch is past the model's end too
             valid.append(f)
-        study.run(valid)
+        study.run(valid, every_draw)
         rounds.append(valid)
-        dec = {f: decide(study.results[f]) for f in sorted(study.results)}
+        dec = {
+            f: decide(study.results[f]) for f in sorted(study.results) if not every_draw or study.drawn_of(f) == s.draws
+        }
         tried = sorted(dec)
         fails = [f for f in tried if dec[f] == Decision.ABOVE]
         F = fails[0] if fails else None
@@ -362,7 +402,7 @@ def _multisection(study: _Study, decide: Callable[[dict], int], criterion: str) 
         between = [f for f in tried if (P is None or f > P) and f < top]
         if study.progress:
             print(
-                f"margin ({criterion}): batch {len(rounds)} of {len(valid)} factors x {s.draws} draws; passes "
+                f"margin ({criterion}): batch {len(rounds)} of {len(valid)} factors x up to {s.draws} draws; passes "
                 f"{P}, fails {F}",
                 flush=True,
             )
@@ -427,7 +467,7 @@ def _margin(problem, mc, step, direction, keys, search, memory_budget_mb, progre
         )
     bound = None
     if search.bound_max is not None:
-        bound = _multisection(study, lambda r: bound_decision(r, search), "bound")
+        bound = _multisection(study, lambda r: bound_decision(r, search), "bound", every_draw=True)
     return Margin(
         direction,
         keys,

@@ -62,6 +62,7 @@ def search_of(cfg: Config) -> Search:
         confidence=float(s.confidence),
         bound_max=None if m.bound_max is None else float(m.bound_max),
         seed=cfg.seed,
+        looks=m.looks,
     )
 
 
@@ -172,7 +173,9 @@ def record_of(cfg: Config, m: Margin, timings: dict) -> dict:
         "tried": [m.counts(f) for f in m.results],
         "rounds": list(b.rounds) + ([] if m.bound is None else m.bound.rounds),
         "draws": s.draws,
+        "looks": s.looks,
         "members": m.members,
+        "members_fixed": s.draws * len(m.results),  # without sequential stopping (margin.looks=1)
         "level": s.level,
         "confidence": s.confidence,
         "replay": None if j is None or b.fails is None else replay_of(cfg, m, b.fails, j),
@@ -188,7 +191,7 @@ def record_of(cfg: Config, m: Margin, timings: dict) -> dict:
 def save_figures(m: Margin, rec: dict, outdir: Path, title: str) -> None:
     """margin.png: bound and failure rate against the factor, the bracket's ends marked."""
     fs = np.array(list(m.results))
-    values = np.repeat(fs, m.search.draws)
+    values = np.repeat(fs, [len(m.results[f]["status"]) for f in fs])
     ub = np.concatenate([m.results[f]["ultimate_bound"] for f in fs])
     status = np.concatenate([m.results[f]["status"] for f in fs])
     band = bands(values, ub, status, m.search.confidence)
@@ -256,6 +259,8 @@ def summary(cfg: Config, rec: dict, outdir: Path) -> str:
         extra += f"; worst case at the passes end: {rec['worst']['verdict']}"
     return (
         f"{cfg.name}: margin in {rec['direction']}: {', '.join(ends)}, {len(mg['undecided'])} undecided between "
-        f"(stopped: {mg['reason']}){extra}; {rec['draws']} draws x {len(rec['tried'])} factors, "
-        f"{rec['members']} runs; {rec['timings']['total_s']:.1f} s -> {outdir}"
+        f"(stopped: {mg['reason']}){extra}; {'up to ' if rec['looks'] > 1 else ''}{rec['draws']} draws x "
+        f"{len(rec['tried'])} factors, {rec['members']} runs"
+        + (f" ({rec['members_fixed']} without stopping, {rec['looks']} looks)" if rec["looks"] > 1 else "")
+        + f"; {rec['timings']['total_s']:.1f} s -> {outdir}"
     )
