@@ -31,7 +31,7 @@ from fjtune.sim.closed_loop import ClosedLoop
 from fjtune.sim.status import Status
 from fjtune.study.aggregate import job_rows
 from fjtune.study.margin import margin, scaled
-from fjtune.verbs.margin import search_of
+from fjtune.verbs.margin import search_of, worst_at
 
 from helpers import assert_refused
 
@@ -197,6 +197,19 @@ def test_the_replayed_failing_plant_fails_with_simulate(verb_run):
     assert float(again.params.plant.tau[0]) == pytest.approx(rec["margin"]["fails"] * BASE_TAU1, rel=1e-12)
     res = fjtune.simulate(again)
     assert Status.is_failure(res.metrics["status"][0])
+
+
+def test_the_worst_case_at_the_ends_agrees_with_the_draws(found):
+    """The box is the draws' plant up to an initial offset of 1e-9 rad on q1(0) = 1e-6 (the
+    perturbations and disturbances are 0; the linear loop's peak scales by 1 +- 0.001), so the
+    search's worst plant at the "passes" end must stay bounded (the margin holds against it) and
+    the one at the "fails" end must fail."""
+    worst = ("worst.budget=18", "worst.first_batch=8", "worst.starts=1", "worst.directions=7")
+    cfg = fjtune.load(EXPERIMENT, *LINEAR, *SMALL, *worst, "montecarlo.init_offset=1e-9").config
+    passes, fails = (worst_at(cfg, found, f) for f in (found.failure.passes, found.failure.fails))
+    assert passes["factor"] == found.failure.passes and fails["factor"] == found.failure.fails
+    assert not passes["failed"] and passes["status"] == "ok" and passes["ultimate_bound"] < THRESHOLD
+    assert fails["failed"] and fails["members"] <= 18
 
 
 def test_the_stiffness_direction_softens_the_plant_not_the_controller():
