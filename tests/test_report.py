@@ -148,6 +148,13 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
         montecarlo_seeds=8,
         certified=(),
         chunk=8,
+        margin_scales=(1.0, 2.0),
+        margin_directions=(("stiffness", 4.0, 4.0),),
+        margin_draws=2,
+        margin_looks=1,
+        margin_level=0.5,
+        margin_confidence=0.5,
+        margin_batch=2,
     )
     kw = dict(cases=("single_link",), examples=("single_link",), overrides=("sim.t_end=0.2", FAST_THEORY))
     one, side = tmp_path / "one", tmp_path / "side"
@@ -159,6 +166,7 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
         "the five cases",
         "the five cases: figures, table",
         "single_link: sweeps",
+        "single_link: margins",
         "single_link: theory columns, figures, tables",
     ]
     assert 0.8 * facts["seconds"] <= sum(q["wall_s"] for q in parts) <= facts["seconds"]
@@ -183,7 +191,8 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
     }
     assert stated(one) == stated(side)
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
-    assert len(links) == 1 + 6 + 1 + 1 + 1  # panels, scale + six gains, map, histograms
+    assert len(links) == 1 + 6 + 1 + 1 + 1 + 1  # panels, scale + six gains, margins, map, histograms
+    assert "The stiffness margin: x1: at least 4 (nothing fails up to the search's largest factor)" in text
     for link in links:
         assert (one / link).is_file(), link
     assert "NOT certified" in text
@@ -268,3 +277,15 @@ def test_a_certified_study_too_stiff_to_simulate_is_skipped_with_its_reason(tmp_
         )
         assert dt < 1e-3 and steps == pytest.approx(0.2 / dt)
         assert f"{dt:.2g} s" in study["skipped"]
+
+
+def test_the_margin_sentence_says_which_way_the_intervals_move():
+    """A margin grows or shrinks with the gains only where the intervals at the two ends are apart."""
+    from fjtune.report.readme import _trend
+
+    row = lambda passes, fails, reason="rtol": {"passes": passes, "fails": fails, "reason": reason}
+    assert _trend([row(2.0, 2.5), row(3.0, 3.5)]) == "grows with the gains"
+    assert _trend([row(3.0, 3.5), {"below_start": True}]) == "shrinks with the gains"  # fails at x1 at the end
+    assert _trend([row(2.0, None, "max_factor"), row(9.6, None, "max_factor")]).startswith("does not change")
+    assert _trend([row(2.0, 2.5), row(2.4, 3.0)]).startswith("does not change")  # overlapping intervals
+    assert _trend([{"why": "invalid"}, row(2.0, 2.5)]).startswith("cannot be compared")

@@ -30,20 +30,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, gains_of, load
+from ..config import Config, gains_of, load, step_control_from
+from ..errors import FjtuneError
 from ..io import INSTALLED, PACKAGE, save_figure, write_json, write_text
 from ..sim.metrics import METRIC_NAMES
 from ..sim.problem import GAIN_NAMES, stack
 from ..sim.simulate import Engine, auto_dt, simulate
 from ..sim.status import Status
+from ..study import sequential
 from ..study.grid import Grid
+from ..study.margin import Search, margin
 from ..study.sweep import compute, plan, prepare
-from ..study.tables import bands, csv_text, point_rows
+from ..study.tables import bands, csv_text, gains_per_point, point_rows
 from ..study.theory_columns import THEORY_COLUMNS, theory_columns
 from ..study.timing import measured
 from ..theory import CONSTANT_NAMES, bounds_from_config, certify
 from ..theory.certificate import constants_of, mode_point
-from . import sweep_figures, theory_figures
+from . import margin_figures, sweep_figures, theory_figures
 from .panels import paper_panels
 from .readme import readme
 from .tune_figures import trade_off_front
@@ -73,8 +76,12 @@ class Sizes:
     span: float = 4.0  # single gains and the map: the paper's value / span ... * span (log)
     gain_points: int = 7
     gain_seeds: int = 8
-    map_points: int = 7
-    map_seeds: int = 8
+    # The two-gain map: up to map_seeds draws a cell in map_looks looks (sequential stopping), so
+    # that a cell where the loop is robust can be decided bounded (72 failure-free draws in two
+    # looks at level 0.05, confidence 0.95) and a failing one stops at its first look.
+    map_points: int = 5
+    map_seeds: int = 72
+    map_looks: int = 2
     montecarlo_seeds: int = 256
     # The certified design times these factors. Its gains are in the thousands (tight deltas) or
     # near 1e6 (printed deltas: k4, k02), and the stable step halves as they double.
@@ -87,6 +94,21 @@ class Sizes:
     # A certified study whose largest factor needs more auto steps than this is not simulated
     # (two_link's printed-deltas design would need steps of ~1e-9 s); the README says so.
     certified_max_steps: float = 4e6
+    # Margins along the common gain scale: the delay and the stiffness margin (fjtune.study.margin)
+    # at these gain factors, each a coarse search (margin_batch factors a batch, margin_rounds
+    # batches, its draws in looks) at its own level and confidence, over runs of margin_t_end s
+    # (None: the experiment's; a delay margin is below the run's length over the longest delay);
+    # per direction (name, the first batch's top, the largest factor tried): the delays' stays
+    # below the paper examples' 20 s / 2 s.
+    margin_scales: tuple[float, ...] = (1.0, 2.0, 4.0)
+    margin_directions: tuple[tuple[str, float, float], ...] = (("delays", 9.6, 9.6), ("stiffness", 32.0, 32.0))
+    margin_draws: int = 30
+    margin_looks: int = 2
+    margin_level: float = 0.1
+    margin_confidence: float = 0.9
+    margin_batch: int = 4
+    margin_rounds: int = 2
+    margin_t_end: float | None = None
     chunk: int = 128  # one chunk size (the smallest sweeps: their own): one compiled program per example and step
 
 
@@ -136,13 +158,16 @@ def sweep(
     overrides: tuple[str, ...],
     store: Path,
     tally: dict,
+    looks: int = 0,
 ) -> tuple[Config, Grid, dict]:
     """One sweep of ``example`` through the sweep's own steps: (config, grid, results);
-    ``tally`` counts its chunks, simulated (``computed``) or loaded from the store (``reused``)."""
+    ``tally`` counts its chunks, simulated (``computed``) or loaded from the store (``reused``);
+    ``looks`` > 0: sequential stopping in so many looks (:mod:`fjtune.study.sequential`)."""
     cfg = load(
         example,
         f"sweep.name={name}",
         f"sweep.seeds={seeds}",
+        f"sweep.stop_looks={looks}",
         axes_override(axes),
         f"sim.chunk_size={sizes.chunk}",
         "sim.progress=false",
@@ -156,7 +181,11 @@ def sweep(
     if 4 * fit <= sizes.chunk:
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, chunk_size=fit))
     job = prepare(cfg)
-    results, computed, reused = compute(cfg, job, {}, True)
+    schedule = sequential.looks_from(cfg, job.grid)
+    if schedule is None:
+        results, computed, reused = compute(cfg, job, {}, True)
+    else:
+        results, computed, reused = sequential.compute(cfg, job, schedule, {}, True)
     tally["computed"] += len(computed)
     tally["reused"] += len(reused)
     return cfg, job.grid, results
@@ -175,8 +204,9 @@ def example_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], stor
     specs |= {g: ({f"gains.{g}": around(paper[g], sizes, sizes.gain_points)}, sizes.gain_seeds) for g in GAIN_NAMES}
     specs["map"] = ({k: around(paper[k.split(".")[1]], sizes, sizes.map_points) for k in MAP_KEYS}, sizes.map_seeds)
     specs["montecarlo"] = ({}, sizes.montecarlo_seeds)
+    looks = {"map": sizes.map_looks}
     return {
-        name: sweep(example, f"report_{name}", axes, seeds, sizes, overrides, store, tally)
+        name: sweep(example, f"report_{name}", axes, seeds, sizes, overrides, store, tally, looks.get(name, 0))
         for name, (axes, seeds) in specs.items()
     }
 
@@ -231,6 +261,73 @@ def certified_studies(example: str, sizes: Sizes, overrides: tuple[str, ...], st
     return out
 
 
+def margin_studies(example: str, sizes: Sizes, overrides: tuple[str, ...]) -> dict[str, Any]:
+    """Per direction of ``sizes.margin_directions`` (under ``directions``): the margin
+    (:func:`fjtune.study.margin.margin`) at each gain factor of ``sizes.margin_scales``, its
+    interval's ends, why it stopped, the runs; beside them the search's numbers."""
+    out: dict[str, list[dict]] = {}
+    horizon = () if sizes.margin_t_end is None else (f"sim.t_end={sizes.margin_t_end!r}",)
+    for direction, stop, top in sizes.margin_directions:
+        out[direction] = []
+        for scale in sizes.margin_scales:
+            problem = load(example, f"gains.scale={scale!r}", "sim.progress=false", *horizon, *overrides)
+            cfg = problem.config
+            search = Search(
+                draws=sizes.margin_draws,
+                batch=sizes.margin_batch,
+                stop=stop,
+                max_factor=top,
+                rtol=0.02,
+                rounds=sizes.margin_rounds,
+                level=sizes.margin_level,
+                confidence=sizes.margin_confidence,
+                seed=cfg.seed,
+                looks=sizes.margin_looks,
+            )
+            row: dict[str, Any] = {"scale": scale, "t_end": cfg.sim.t_end}
+            try:
+                m = margin(
+                    problem,
+                    cfg.montecarlo,
+                    step_control_from(cfg, verify_default=True),
+                    direction,
+                    search,
+                    cfg.sim.memory_budget_mb,
+                )
+            except FjtuneError as e:  # fails at the modelled uncertainty, or its model is invalid there
+                out[direction].append(row | {"below_start": "the margin is below" in e.allowed, "why": e.allowed})
+                continue
+            b = m.failure
+            row |= {"passes": b.passes, "fails": b.fails, "reason": b.reason, "members": m.members}
+            row["members_fixed"] = search.draws * len(m.results)
+            row["invalid"] = None if m.invalid is None else m.invalid[0]
+            row["at_fails"] = None if b.fails is None else m.counts(b.fails)
+            out[direction].append(row)
+    return {
+        "directions": out,
+        "draws": sizes.margin_draws,
+        "looks": sizes.margin_looks,
+        "level": sizes.margin_level,
+        "confidence": sizes.margin_confidence,
+        "t_end": sorted({r["t_end"] for rows in out.values() for r in rows}),
+    }
+
+
+def margins_report(example: str, margins: dict, band: dict, figdir: Path) -> dict:
+    """The margins-versus-gains figure; returns the margins with the measured median bound at
+    each of their gain factors (from the common-scale sweep, where it has that factor)."""
+    fig = margin_figures.margins_vs_scale(
+        margins["directions"],
+        band,
+        f"{example}: margins along the gain scale beside the measured bound\n(up to {margins['draws']} draws "
+        f"in {margins['looks']} looks, failure level {margins['level']:g} at confidence {margins['confidence']:g})",
+    )
+    save_figure(fig, figdir / f"{example}_margins_vs_scale.png", dpi=DPI)
+    scales = sorted({r["scale"] for rows in margins["directions"].values() for r in rows})
+    near = lambda s: next((float(m) for x, m in zip(band["x"], band["median"]) if np.isclose(x, s)), None)
+    return margins | {"scales": scales, "bound_median": [near(s) for s in scales]}
+
+
 def auto_steps(example: str, overrides: tuple[str, ...]) -> tuple[float, float]:
     """(the auto step of the nominal member of ``example`` with ``overrides``, the steps of its run)."""
     problem = load(example, *overrides)
@@ -251,8 +348,8 @@ def theory_by_mode(cfg: Config, gains: np.ndarray) -> dict[str, dict]:
     }
 
 
-def summary_rows(grid, results: dict, theory: dict[str, dict]) -> list[dict]:
-    rows = point_rows(grid, results)
+def summary_rows(grid, results: dict, theory: dict[str, dict], looks: int = 1) -> list[dict]:
+    rows = point_rows(grid, results, looks=looks)
     return [
         r | {f"{c}_{mode}": th[c][p].item() for mode, th in theory.items() for c in THEORY_COLUMNS}
         for p, r in enumerate(rows)
@@ -275,8 +372,8 @@ def cases_report(runs: dict, figdir: Path, tabdir: Path) -> dict:
 def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> dict:
     """Figures and tables of one example; returns the numbers the README states."""
     cfg0 = studies["scale"][0]
-    names = [n for n in studies if n != "certified"]
-    gains = [studies[n][1].per_point_value(studies[n][2]["gains"]) for n in names]
+    names = [n for n in studies if n not in ("certified", "margins")]
+    gains = [gains_per_point(studies[n][1], studies[n][2]) for n in names]
     paper = gains_of(cfg0)[None]  # as simulated
     # one certify call per mode for every point of every study, plus the paper's gains
     flat = theory_by_mode(cfg0, np.concatenate([*gains, paper]))
@@ -291,7 +388,8 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     }
     for name in names:
         cfg, grid, results = studies[name]
-        write_text(tabdir / f"{example}_{name}.csv", csv_text(summary_rows(grid, results, theory[name])))
+        rows = summary_rows(grid, results, theory[name], max(cfg.sweep.stop_looks, 1))
+        write_text(tabdir / f"{example}_{name}.csv", csv_text(rows))
     title = lambda what: f"{example}: {what}"
     for name in ("scale", *GAIN_NAMES):
         cfg, grid, results = studies[name]
@@ -316,10 +414,14 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
                 "all_ok": [float(band["x"][ok_all].min()), float(band["x"][ok_all].max())] if ok_all.any() else None,
                 "min_ratio": {m: float(np.max(th["min_ratio"])) for m, th in theory[name].items()},
             }
+    if studies.get("margins"):
+        _, grid, results = studies["scale"]
+        band = bands(grid.sample_points[:, 0], results["ultimate_bound"], results["status"])
+        facts["margins"] = margins_report(example, studies["margins"], band, figdir)
     cfg, grid, results = studies["map"]
     shape = tuple(len(v) for v in grid.values)
     sw = cfg.sweep
-    rows = point_rows(grid, results, sw.confidence, sw.failure_level)
+    rows = point_rows(grid, results, sw.confidence, sw.failure_level, max(sw.stop_looks, 1))
     grab = lambda name: np.array([r[name] for r in rows], float).reshape(shape)
     ok = 1.0 - grab("failure_rate")
     cert = np.logical_or.reduce([th["certified"] for th in theory["map"].values()]).reshape(shape)
@@ -331,7 +433,11 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
         cert,
         grid.keys[1],
         grid.keys[0],
-        title(f"bounded fraction ({grid.per_point} plants per point)"),
+        title(
+            f"bounded fraction (up to {grid.per_point} plants a cell, {sw.stop_looks} looks)"
+            if sw.stop_looks
+            else f"bounded fraction ({grid.per_point} plants per point)"
+        ),
         mark,  # type: ignore[arg-type]  # two gains
         failure_lo=grab("failure_lo"),
         failure_hi=grab("failure_hi"),
@@ -340,12 +446,20 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
         confidence=sw.confidence,
     )
     save_figure(fig, figdir / f"{example}_map.png", dpi=DPI)
+    at_paper = [r["decision"] for r in rows if all(np.isclose(r[k], getattr(cfg0.gains, k[6:])) for k in grid.keys)]
     facts["map"] = {
         "ok_min": float(ok.min()),
         "ok_max": float(ok.max()),
         "certified": int(cert.sum()),
         "points": ok.size,
         "not_significant": int((grab("failure_hi") > sw.failure_level).sum()),
+        "decided": {d: sum(r["decision"] == d for r in rows) for d in ("below", "above", "undecided")},
+        "draws": int(sum(r["count"] for r in rows)),
+        "seeds": grid.per_point,
+        "looks": sw.stop_looks,
+        "level": sw.failure_level,
+        "confidence": sw.confidence,
+        "paper": at_paper[0] if at_paper else None,  # the cell at the paper's gains
     }
     cfg, grid, results = studies["montecarlo"]
     good = Status.is_ok(results["status"])
@@ -471,6 +585,8 @@ def build_report(
     for ex in reversed(examples):
         if sizes.certified:
             work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store, tally())
+        if sizes.margin_scales:
+            work[f"{ex}: margins"] = (margin_studies, ex, sizes, overrides)
         work[f"{ex}: sweeps"] = (example_studies, ex, sizes, overrides, store, tally())
     timing: dict = {}
     at_once = len(work) if parts_at_once is None else max(1, min(parts_at_once, len(work)))
@@ -485,6 +601,8 @@ def build_report(
             studies, timing[f"{ex}: sweeps"] = pending[f"{ex}: sweeps"].result()
             if sizes.certified:
                 studies["certified"], timing[f"{ex}: certified designs"] = pending[f"{ex}: certified designs"].result()
+            if sizes.margin_scales:
+                studies["margins"], timing[f"{ex}: margins"] = pending[f"{ex}: margins"].result()
             facts["examples"][ex], timing[f"{ex}: theory columns, figures, tables"] = _timed(
                 example_report, ex, studies, figdir, tabdir
             )

@@ -130,15 +130,9 @@ def readme(f: dict) -> str:
                 f"{s['gain_seeds']} plants per point), with the theorem's smallest ratio below.",
                 "",
             ]
-        m = e["map"]
-        lines += [
-            f"![{ex} map](figures/{ex}_map.png)",
-            "",
-            f"Fraction of {s['map_seeds']} random plants that stay bounded over k2 x k4 (the star: the paper's "
-            f"gains): between {m['ok_min']:.2f} and {m['ok_max']:.2f}; {m['certified']}/{m['points']} points "
-            f"certified.",
-            "",
-        ]
+        if e.get("margins"):
+            lines += [f"![{ex} margins](figures/{ex}_margins_vs_scale.png)", "", _margins(e["margins"]), ""]
+        lines += [f"![{ex} map](figures/{ex}_map.png)", "", _map(e["map"]), ""]
         mc = e["montecarlo"]
         lines += [
             f"![{ex} histograms](figures/{ex}_histograms.png)",
@@ -151,6 +145,83 @@ def readme(f: dict) -> str:
     lines += _front(f.get("front"))
     lines += _parts(f.get("parts"), f["seconds"], f.get("parts_at_once", 1))
     return "\n".join(lines)
+
+
+DIRECTION_WORDS = {"delays": "delay"}
+
+
+def _interval(r: dict) -> tuple[float, float]:
+    """A margin's interval: decided passes up to lo, decided fails from hi (0 and inf: none)."""
+    if r.get("below_start"):
+        return 0.0, 1.0
+    return r.get("passes") or 0.0, r.get("fails") or float("inf")
+
+
+def _margin_words(r: dict) -> str:
+    if "passes" not in r:
+        return "below 1 (it fails at the modelled uncertainty)" if r.get("below_start") else f"not found: {r['why']}"
+    if r["fails"] is not None:
+        return f"{r['passes']:.3g} to {r['fails']:.3g}" if r["passes"] else f"below {r['fails']:.3g}"
+    end = {"invalid": "the model's end", "max_factor": "the search's largest factor"}.get(r["reason"], "its last batch")
+    return f"at least {r['passes']:.3g} (nothing fails up to {end})"
+
+
+def _trend(rows: list[dict]) -> str:
+    """Whether the intervals at the smallest and the largest gain factor are apart, and which way."""
+    if any("passes" not in r and not r.get("below_start") for r in (rows[0], rows[-1])):
+        return "cannot be compared (no margin found at an end)"
+    (lo0, hi0), (lo1, hi1) = _interval(rows[0]), _interval(rows[-1])
+    if lo1 >= hi0:
+        return "grows with the gains"
+    if hi1 <= lo0:
+        return "shrinks with the gains"
+    return "does not change in a way this search resolves (the intervals at the ends overlap)"
+
+
+def _margins(m: dict) -> str:
+    """The margins-versus-gains figure's sentence, from its numbers."""
+    scales = m["scales"]
+    text = (
+        f"Delay margin (tau1 and tau2 times the factor) and stiffness margin (K divided by it) at gains.scale "
+        f"{', '.join(f'{x:g}' for x in scales)}: at each factor up to {m['draws']} draws in {m['looks']} looks, "
+        f"decided against failure probability {m['level']:g} at confidence {m['confidence']:g} over runs of "
+        f"{' and '.join(f'{t:g}' for t in m['t_end'])} s, a coarse search; below, the measured ultimate bound "
+        "along the same scale. "
+    )
+    b = m["bound_median"]
+    if b[0] is not None and b[-1] is not None and np.isfinite([b[0], b[-1]]).all():
+        text += (
+            f"The median bound goes from {b[0]:.3g} rad at x{scales[0]:g} to {b[-1]:.3g} rad at x{scales[-1]:g}: "
+            f"larger gains {'shrink' if b[-1] < b[0] else 'do not shrink'} it. "
+        )
+    for d, rows in m["directions"].items():
+        each = "; ".join(f"x{r['scale']:g}: {_margin_words(r)}" for r in rows)
+        text += f"The {DIRECTION_WORDS.get(d, d)} margin: {each}; it {_trend(rows)}. "
+    return text.rstrip()
+
+
+def _map(m: dict) -> str:
+    """The k2 x k4 map's sentence: the bounded fraction, and what its cells decide."""
+    text = (
+        f"Fraction of random plants that stay bounded over k2 x k4 (the star: the paper's gains): between "
+        f"{m['ok_min']:.2f} and {m['ok_max']:.2f}; {m['certified']}/{m['points']} points certified."
+    )
+    if "decided" not in m:
+        return text
+    d = m["decided"]
+    how = (
+        f"up to {m['seeds']} draws a cell in {m['looks']} looks, a cell stopping once decided"
+        if m["looks"]
+        else f"{m['seeds']} draws a cell"
+    )
+    return (
+        text + f" Against failure probability {m['level']:g} at confidence {m['confidence']:g} ({how}, "
+        f"{m['draws']} draws in all against {m['seeds'] * m['points']} without stopping): {d['below']} cells "
+        f"decided bounded, {d['above']} decided failing, {d['undecided']} undecided (outlined: the cells where "
+        "all bounded is not significant)"
+        + (f"; the paper's gains decided {m['paper']}" if m.get("paper") else "")
+        + "."
+    )
 
 
 def _parts(parts: list | None, seconds: float, at_once: int) -> list[str]:

@@ -92,6 +92,13 @@ def sample_ids(results: dict) -> Int[np.ndarray, " N"]:
     return np.asarray(results["sample"]) if "sample" in results else np.arange(len(results["status"]))
 
 
+def gains_per_point(grid: Grid, results: dict) -> np.ndarray:
+    """Each grid point's gains, from its first sample computed (the draws perturb the plant,
+    never the gains; a sequential sweep computes every point's first look)."""
+    first = np.unique(grid.point_of(sample_ids(results)), return_index=True)[1]
+    return np.asarray(results["gains"])[first]
+
+
 def point_rows(grid: Grid, results: dict, confidence: float = 0.95, level: float = 0.05, looks: int = 1) -> list[dict]:
     """summary.csv: each grid point's axis values, :func:`summarize` of its samples (``count``:
     the draws it used) and the confidence statements beside them (:func:`statements`: the

@@ -35,7 +35,7 @@ from ..study.grid import Grid
 from ..study.shards import chunks_of, missing_error, shard_of
 from ..study.statements import plan_of, statements
 from ..study.sweep import compute, merged, plan, prepare
-from ..study.tables import bands, csv_text, point_rows, sample_ids, sample_rows
+from ..study.tables import bands, csv_text, gains_per_point, point_rows, sample_ids, sample_rows
 from ..study.theory_columns import with_theory
 from ..study.timing import measured
 
@@ -242,13 +242,6 @@ def announce(cfg: Config, grid: Grid):
             flush=True,
         )
     return planned, looks
-
-
-def gains_per_point(grid: Grid, results: dict) -> np.ndarray:
-    """Each grid point's gains (the draws perturb the plant, never the gains)."""
-    ids = sample_ids(results)
-    first = np.unique(grid.point_of(ids), return_index=True)[1]
-    return np.asarray(results["gains"])[first]
 
 
 def stopping_record(looks, rows: list[dict], grid: Grid) -> dict | None:
