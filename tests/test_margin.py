@@ -174,8 +174,8 @@ LOOKS = ("margin.draws=16", "margin.looks=2", "sweep.failure_level=0.2")
 
 def test_sequential_stopping_saves_draws_and_keeps_the_fixed_verdicts(found):
     over = [o for o in SMALL if o.split("=")[0] not in {k.split("=")[0] for k in LOOKS}]
-    problem = fjtune.load(EXPERIMENT, *LINEAR, *over, *LOOKS)
-    cfg = problem.config
+    cfg = fjtune.config.load_config(EXPERIMENT, *LINEAR, *over, *LOOKS)
+    problem = fjtune.config.problem_from(cfg)
     seq = margin(problem, cfg.montecarlo, step_control_from(cfg, verify_default=True), "tau1", search_of(cfg))
     b, fixed = seq.failure, found.failure
     assert (b.passes, b.fails, b.reason) == (fixed.passes, fixed.fails, fixed.reason)
@@ -205,7 +205,7 @@ def test_the_worst_case_at_the_ends_agrees_with_the_draws(found):
     search's worst plant at the "passes" end must stay bounded (the margin holds against it) and
     the one at the "fails" end must fail."""
     worst = ("worst.budget=18", "worst.first_batch=8", "worst.starts=1", "worst.directions=7")
-    cfg = fjtune.load(EXPERIMENT, *LINEAR, *SMALL, *worst, "montecarlo.init_offset=1e-9").config
+    cfg = fjtune.config.load_config(EXPERIMENT, *LINEAR, *SMALL, *worst, "montecarlo.init_offset=1e-9")
     passes, fails = (worst_at(cfg, found, f) for f in (found.failure.passes, found.failure.fails))
     assert passes["factor"] == found.failure.passes and fails["factor"] == found.failure.fails
     assert not passes["failed"] and passes["status"] == "ok" and passes["ultimate_bound"] < THRESHOLD
