@@ -31,8 +31,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-Vector = Float[Array, " n"]
-Matrix = Float[Array, "n n"]
+# The engine calls the plant's functions on whole batches (trailing axes): q is (n, B), M (n, n, B).
+Vector = Float[Array, " n *batch"]
+Matrix = Float[Array, "n n *batch"]
 
 
 @jax.tree_util.register_dataclass

@@ -25,7 +25,8 @@ class Reference:
     phase: Float[Array, " n"]
     offset: Float[Array, " n"]
 
-    def __call__(self, t) -> Float[Array, " n"]:
+    # The engine calls it on a batch-last reference (fields (n, B), t (B,)): the trailing axes follow.
+    def __call__(self, t: Float[Array, "*batch"]) -> Float[Array, " n *batch"]:
         return self.offset + self.amplitude * jnp.sin(self.omega * t + self.phase)
 
 

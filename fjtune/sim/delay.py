@@ -40,7 +40,8 @@ class DelayBuffer:
 COMPONENTS = ((0, 1), (1, 4), (2, 3), (3, 5))  # q1, q1', q2, q2': (value block, slope block)
 
 
-def layout(x: tuple, q1dd, q2dd) -> Float[Array, "6n B"]:
+# "6*n", not "6n": jaxtyping evaluates a dimension that is no name as a Python expression.
+def layout(x: tuple, q1dd: Float[Array, " n *batch"], q2dd: Float[Array, " n *batch"]) -> Float[Array, " 6*n *batch"]:
     """The stored row of a grid point from the state x = (q1, q1', q2, q2') and the accelerations."""
     return jnp.concatenate([*x, q1dd, q2dd])
 
