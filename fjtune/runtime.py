@@ -189,6 +189,16 @@ def float64_scope(dtype):
     return contextlib.nullcontext()
 
 
+def host_array(values):
+    """``values`` (numpy, or a JAX array) as a JAX array copied from the host, with their dtype:
+    ``jnp.asarray`` of a numpy array compiles a small copy program for each new shape, a cost
+    paid again in every process, where ``jax.device_put`` of a numpy array compiles none."""
+    import jax
+    import numpy as np
+
+    return jax.device_put(np.asarray(values))
+
+
 _MAPS = Path("/proc/self/maps")
 _MAP_LIMIT = Path("/proc/sys/vm/max_map_count")
 

@@ -18,7 +18,7 @@ from ..errors import FjtuneError
 from ..model.reference import Reference
 from ..model.robots import Robot
 from ..model.spec import load_robot
-from ..runtime import float64_scope
+from ..runtime import float64_scope, host_array
 from ..sim.montecarlo import draw
 from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl
 from ..sim.problem import Problem
@@ -147,7 +147,7 @@ def params_from(c: Config) -> SimParams:
     exactly as a sweep's sample with that draw, from ``seed`` and the ``montecarlo`` ranges)."""
     robot = robot_of(c)
     n = robot.n
-    j = lambda key, v: jnp.asarray(per_joint(key, v, n))
+    j = lambda key, v: per_joint(key, v, n)
     u = c.uncertainty
     plant = robot.plant_params(
         tau=(c.plant.tau1, c.plant.tau2),
@@ -155,15 +155,15 @@ def params_from(c: Config) -> SimParams:
         torque_limit=torque_limit_of(c),
     )
     params = SimParams(
-        plant=plant.replace(**{k: jnp.asarray(v) for k, v in plant_numbers(c).items()}),
-        gains=jnp.asarray(gains_of(c)),
-        x0=jnp.concatenate([j(f"init.{k}", getattr(c.init, k)) for k in ("q1", "q1d", "q2", "q2d")]),
-        eta0=jnp.concatenate([j("init.eta10", c.init.eta10), j("init.eta20", c.init.eta20)]),
+        plant=plant.replace(**{k: host_array(v) for k, v in plant_numbers(c).items()}),
+        gains=host_array(gains_of(c)),
+        x0=host_array(np.concatenate([j(f"init.{k}", getattr(c.init, k)) for k in ("q1", "q1d", "q2", "q2d")])),
+        eta0=host_array(np.concatenate([j("init.eta10", c.init.eta10), j("init.eta20", c.init.eta20)])),
         ref=Reference(
             omega=jnp.asarray(float(c.reference.omega)),
-            amplitude=j("reference.amplitude", c.reference.amplitude),
-            phase=j("reference.phase", c.reference.phase),
-            offset=j("reference.offset", c.reference.offset),
+            amplitude=host_array(j("reference.amplitude", c.reference.amplitude)),
+            phase=host_array(j("reference.phase", c.reference.phase)),
+            offset=host_array(j("reference.offset", c.reference.offset)),
         ),
         sample_time=jnp.asarray(float(c.controller.sample_time)),
     )

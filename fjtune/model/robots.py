@@ -16,9 +16,9 @@ import dataclasses
 import math
 from collections.abc import Callable
 
-import jax.numpy as jnp
 import numpy as np
 
+from ..runtime import host_array
 from .plant import Plant, PlantParams
 
 
@@ -46,7 +46,7 @@ class Robot:
         return self.plant.n
 
     def plant_params(self, *, tau=(1.0, 2.0), scales=(1.0, 1.0, 1.0), torque_limit=math.inf) -> PlantParams:
-        f = lambda v: jnp.asarray(np.asarray(v, dtype=float))
+        f = lambda v: host_array(np.asarray(v, dtype=float))
         return PlantParams(
             theta0=f(self.theta0),
             pert_amp=f(self.pert_amp),

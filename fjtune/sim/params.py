@@ -16,6 +16,7 @@ from jaxtyping import Array, Float, Int
 from ..errors import FjtuneError
 from ..model.plant import PlantParams
 from ..model.reference import Reference
+from ..runtime import host_array
 
 GAIN_NAMES = ("k1", "k2", "k01", "k3", "k4", "k02")
 
@@ -166,7 +167,15 @@ def stack(members: list[SimParams]) -> SimParams:
 
 def broadcast(params: SimParams, batch: int) -> SimParams:
     """Repeat one member ``batch`` times (then vary leaves with ``replace``)."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), params)
+
+    def repeat(x):
+        # Outside a trace, numpy repeats a leaf without compiling a program; a weak-typed leaf
+        # keeps JAX's broadcast, which keeps the weak type (numpy has none).
+        if isinstance(x, jax.core.Tracer) or getattr(x, "weak_type", False):
+            return jnp.broadcast_to(x, (batch,) + jnp.shape(x))
+        return host_array(np.broadcast_to(np.asarray(x), (batch,) + np.shape(x)))
+
+    return jax.tree.map(repeat, params)
 
 
 def with_gains(params: SimParams, gains: Float[ArrayLike, "6"]) -> SimParams:
