@@ -41,7 +41,9 @@ def register() -> None:
     search path before composing, so the resolver must exist by then)."""
     from hydra.core.config_store import ConfigStore
 
-    ConfigStore.instance().store(name="fjtune_schema", node=Config)
+    store = ConfigStore.instance()
+    if "fjtune_schema.yaml" not in store.repo:  # storing converts the whole schema again
+        store.store(name="fjtune_schema", node=Config)
     if not OmegaConf.has_resolver("fjtune.sweeps_dir"):
         OmegaConf.register_new_resolver("fjtune.sweeps_dir", lambda: str(SWEEPS_DIR))
 
