@@ -83,15 +83,11 @@ def main(cfg: Config, outdir: Path) -> dict:
     )
     write_json(outdir / "metrics.json", m)
     drawn = "" if cfg.montecarlo.draw is None else f", Monte-Carlo draw {cfg.montecarlo.draw}"
-    save_figure(
-        paper_panels(res.t, tr, f"{cfg.name}: {problem.controller.name} controller{drawn}"),
-        outdir / "trajectory.png",
-        dpi=110,
-    )
     print(
         f"{cfg.name}{drawn}: status={m['status']} rms_error={m['rms_error']:.6g} "
         f"ultimate_bound={m['ultimate_bound']:.6g} peak_torque={m['peak_torque']:.6g} "
-        f"rms_torque={m['rms_torque']:.6g} dt={m['dt']:.3g} step_margin={m['step_margin']:.3g} -> {outdir}"
+        f"rms_torque={m['rms_torque']:.6g} dt={m['dt']:.3g} step_margin={m['step_margin']:.3g} -> {outdir}",
+        flush=True,
     )
     if m["step_margin"] < 1:
         print(
@@ -99,4 +95,10 @@ def main(cfg: Config, outdir: Path) -> dict:
             "region, so this verdict may be the integrator's (use sim.dt=auto, or sim.verify=true)",
             flush=True,
         )
+    # The figure last: the numbers and the summary line do not wait for matplotlib.
+    save_figure(
+        paper_panels(res.t, tr, f"{cfg.name}: {problem.controller.name} controller{drawn}"),
+        outdir / "trajectory.png",
+        dpi=110,
+    )
     return m
