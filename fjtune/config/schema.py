@@ -294,6 +294,10 @@ class TuneConfig:
     peak_torque_max: float | None = None  # max |u_i| over the run, the joints and every draw [Nm]
     rms_torque_max: float | None = None  # every draw's RMS torque [Nm]
     failure_rate_max: float | None = None  # fraction of draws that fail (verified failures)
+    # S: the design survives both delays times S; trained on the training draws at the delays x S
+    # too, checked on the held-out draws at the delays x S (failure probability decided below
+    # sweep.failure_level at sweep.confidence); goal_margin does not apply to it
+    delay_margin_min: float | None = None
     # the training draws must meet each limit times (1 - margin): on two_link the worst peak over
     # the 64 held-out draws was 1.04-1.13x that over the 8 training draws at designs on the limit
     goal_margin: float = 0.10

@@ -15,6 +15,7 @@ import math
 import sys
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
@@ -62,7 +63,11 @@ class TuneResult:
         if not self.goals.any or k <= 1:
             return self.candidates[:k]
         chosen = self.candidates[: k - k // 2]
-        slack = lambda i: max((v for name, v in self.history[i].items() if name.startswith("g_")), default=0.0)
+        # the delay margin's g is 0 on every feasible candidate: it says nothing of room
+        slack = lambda i: max(
+            (v for name, v in self.history[i].items() if name.startswith("g_") and name != "g_delay_margin_min"),
+            default=0.0,
+        )
         for rung in FALLBACK_RUNGS[: k // 2 - 1]:
             inside = [i for i in self.candidates if slack(i) <= -rung and i not in chosen]
             chosen += inside[:1]
@@ -78,6 +83,17 @@ def gains_text(gains) -> str:
     return " ".join(f"{g}={v:.4g}" for g, v in zip(GAIN_NAMES, np.asarray(gains)))
 
 
+def with_delays_scaled(params: SimParams, factor: float) -> SimParams:
+    """The members of ``params`` with both delays multiplied by ``factor`` (all else the same)."""
+    return params.replace(plant=params.plant.replace(tau=params.plant.tau * factor))
+
+
+def delay_settings(settings: SimSettings, params: SimParams, factor: float) -> SimSettings:
+    """``settings`` with a delay buffer that holds ``params``' delays times ``factor`` too."""
+    longest = float(np.max(np.asarray(params.plant.tau))) * factor
+    return dataclasses.replace(settings, tau_max=max(settings.tau_max, longest))
+
+
 def _setup(
     robot: Robot,
     train: SimParams,
@@ -88,8 +104,13 @@ def _setup(
     memory_budget_mb: float,
 ) -> Trainer:
     """What the tuner and a gradient-free search of its objective share: the trainer, whose
-    batch carries the start's gains."""
+    batch carries the start's gains; under a delay margin S, the batch's draws and then the
+    same draws with both delays times S."""
     space = tuning.space
+    S = tuning.goals.delay_margin_min
+    if S is not None:
+        settings = delay_settings(settings, train, S)
+        train = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), train, with_delays_scaled(train, S))
     # The tangents multiply the forward run's carry by 1 + m.
     chunk = tuning.chunk_size or max(
         1, chunk_size_for(robot, settings, False, memory_budget_mb) // (1 + len(space.free))
@@ -107,16 +128,27 @@ def _normalized(tuning: Tuning, obj: Objective, s0) -> Objective:
     return objective.normalized(obj, s0.rms_error, s0.rms_torque, s0.ok) if tuning.normalize else obj
 
 
-def _entry(value, g: dict, s, info: dict, batch: int = 0) -> dict:
+def _constraints(goals: Goals, s, B: int) -> tuple[dict, dict]:
+    """The goals at one evaluation of a batch whose first ``B`` members are the training draws
+    at their own delays (the rest, under a delay margin, the same at the scaled delays)."""
+    failures = int(np.sum(~np.asarray(s.ok, bool)[:B]))  # verified: numerical ones are ok by now
+    return constraints(goals, s, failures / B, nominal=B)
+
+
+def _entry(value, g: dict, s, info: dict, B: int, batch: int = 0) -> dict:
     """One evaluation's record: its cost, each goal's g, the training batch (robust tuning's
-    round), feasibility, the worst peak, the numerics."""
+    round), feasibility, the worst peak, the numerics; the peak and the failures are the first
+    ``B`` members' (the draws at their own delays), ``delay_failures`` the rest's."""
+    ok = np.asarray(s.ok, bool)
+    split = {"failures": int(np.sum(~ok[:B]))} | ({"delay_failures": int(np.sum(~ok[B:]))} if len(ok) > B else {})
     return {
         "cost": float(value),
         **{f"g_{k}": float(v) for k, v in g.items()},
         "batch": batch,
         "feasible": feasible(g),
-        "peak_torque": float(np.max(np.where(s.ok, s.peak_torque, -np.inf))),
+        "peak_torque": float(np.max(np.where(ok[:B], np.asarray(s.peak_torque)[:B], -np.inf))),
         **info,
+        **split,
     }
 
 
@@ -151,12 +183,16 @@ def tune(
 
     cache = [trainer(space.theta0)]  # the start's evaluation: sets the scales, is the first step
     obj = _normalized(tuning, obj, cache[0][0])
-    g0, _ = constraints(goals, cache[0][0], cache[0][1]["failures"] / B)
+    g0, _ = _constraints(goals, cache[0][0], B)
     for k, v in g0.items():  # warn and continue: the tuner moves toward the goal
         if v > 0:
+            by = (
+                f": {round(v * B)} of {B} fail with both delays x {goals.delay_margin_min:g}"
+                if k == "delay_margin_min"
+                else f" by {v:+.3g} (relative, with tune.goal_margin)"
+            )
             print(
-                f"fjtune: warning: tune.{k}: the start misses it on the training draws by {v:+.3g} "
-                f"(relative, with tune.goal_margin); tuning toward it",
+                f"fjtune: warning: tune.{k}: the start misses it on the training draws{by}; tuning toward it",
                 file=sys.stderr,
             )
     use_al = goals.any and o.goal_method == "al"
@@ -176,14 +212,14 @@ def tune(
         s, info = cache.pop() if cache else state["trainer"](theta)
         state["last"] = (s, info)
         value, grad = objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
-        g, dg = constraints(goals, s, info["failures"] / B)
+        g, dg = _constraints(goals, s, B)
         state["g"] = (g, dg)
         if use_al:
             pen, dpen = al.penalty(g, dg)
             al.observe(g)
         else:  # projection (or no goals): the objective's gradient, slid along the active limits
             pen, dpen, grad = 0.0, 0.0, tangent_gradient(np.asarray(grad), g, dg)
-        history.append(_entry(value, g, s, info, batch=state["round"]))
+        history.append(_entry(value, g, s, info, B, batch=state["round"]))
         state["lagrangian"] = float(value) + pen
         return state["lagrangian"], np.asarray(grad) + dpen
 
@@ -270,8 +306,8 @@ class TrainingObjective:
 
     def _record(self, s, info: dict) -> dict:
         value = objective.cost(self.objective, jnp.asarray(s.rms_error), jnp.asarray(s.rms_torque), jnp.asarray(s.ok))
-        g, _ = constraints(self.goals, s, info["failures"] / self._batch)
-        entry = _entry(value, g, s, info)
+        g, _ = _constraints(self.goals, s, self._batch)
+        entry = _entry(value, g, s, info, self._batch)
         violation = sum(max(0.0, v) if np.isfinite(v) else 1.0 for v in g.values())
         penalty = 0.0 if entry["feasible"] else self.objective.failure_penalty * (1.0 + violation)
         return {"value": entry["cost"] + penalty, **entry}

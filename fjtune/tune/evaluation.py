@@ -22,8 +22,10 @@ from ..sim.metrics import METRIC_NAMES, summarize
 from ..sim.montecarlo import draw
 from ..sim.params import SimParams, SimSettings, StepControl, broadcast, with_each_gains
 from ..sim.simulate import simulate
+from ..sim.status import Status
 from ..theory import CONDITION_NAMES, bounds_from_config, evaluate, theory_unavailable
 from ..theory.certificate import constants_of
+from . import delay_settings, with_delays_scaled
 
 HELDOUT_KEYS = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate")
 # What the hard goals are checked against on the held-out draws: worst case over the draws.
@@ -102,6 +104,43 @@ def heldout_runs(
     return heldout, res.t, runs
 
 
+def delay_runs(
+    robot: Robot,
+    controller: Controller,
+    settings: SimSettings,
+    held: SimParams,
+    gains: dict[str, np.ndarray],
+    factor: float,
+    *,
+    step: StepControl = StepControl(verify=True),
+    memory_budget_mb: float = 2048.0,
+    progress: bool = False,
+) -> dict[str, dict]:
+    """{label: the verdicts' counts} of every gain set on the held-out draws with both delays
+    times ``factor`` (the delay margin's check), in one simulate call: ``draws``, ``ok``,
+    ``failed`` (verified failures) and ``unresolved``."""
+    B = int(held.gains.shape[0])
+    labels = list(gains)
+    batch = with_each_gains(with_delays_scaled(held, factor), [gains[k] for k in labels])
+    res = simulate(
+        robot,
+        batch,
+        controller=controller,
+        settings=delay_settings(settings, held, factor),
+        step=step,
+        memory_budget_mb=memory_budget_mb,
+        progress=progress,
+    )
+    status = np.asarray(res.metrics["status"])
+    out = {}
+    for i, k in enumerate(labels):
+        st = status[i * B : (i + 1) * B]
+        failed, unresolved = int(Status.is_failure(st).sum()), int((st == Status.UNRESOLVED).sum())
+        out[k] = {"factor": float(factor), "draws": B, "ok": int(Status.is_ok(st).sum()), "failed": failed}
+        out[k]["unresolved"] = unresolved
+    return out
+
+
 def goals_met(goals, heldout: dict) -> dict[str, bool]:
     """Each imposed hard goal against one design's held-out measures (the limit itself, no margin)."""
     out = {}
@@ -111,17 +150,24 @@ def goals_met(goals, heldout: dict) -> dict[str, bool]:
         out["rms_torque_max"] = heldout["rms_torque_worst"] <= goals.rms_torque_max
     if goals.failure_rate_max is not None:
         out["failure_rate_max"] = heldout["failure_rate"] <= goals.failure_rate_max
+    if goals.delay_margin_min is not None:  # decided by the verb against sweep.failure_level
+        out["delay_margin_min"] = bool(heldout["delay_margin"]["met"])
     return out
 
 
 def shortfall(goals, heldout: dict) -> dict[str, float]:
-    """By how much each goal is missed on the held-out draws (relative to the limit; <= 0: met)."""
+    """By how much each goal is missed on the held-out draws (relative to the limit; <= 0: met;
+    the delay margin's: the failure probability's upper bound less the level it is decided
+    against)."""
     out = {}
     for goal, key in (("peak_torque_max", "peak_torque_worst"), ("rms_torque_max", "rms_torque_worst")):
         if getattr(goals, goal) is not None:
             out[goal] = heldout[key] / getattr(goals, goal) - 1.0
     if goals.failure_rate_max is not None:
         out["failure_rate_max"] = heldout["failure_rate"] - goals.failure_rate_max
+    if goals.delay_margin_min is not None:
+        d = heldout["delay_margin"]
+        out["delay_margin_min"] = d["failure_hi"] - d["failure_level"]
     return out
 
 

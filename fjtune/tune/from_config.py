@@ -143,7 +143,7 @@ def objective_from(cfg: TuneConfig) -> Objective:
 
 
 def goals_from(cfg: TuneConfig) -> Goals:
-    """The hard goals of a TuneConfig; FjtuneError for a limit <= 0 or not finite."""
+    """The hard goals of a TuneConfig; FjtuneError for a limit (or delay factor) <= 0 or not finite."""
     for key in ("peak_torque_max", "rms_torque_max"):
         v = getattr(cfg, key)
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -151,11 +151,17 @@ def goals_from(cfg: TuneConfig) -> Goals:
     v = cfg.failure_rate_max
     if v is not None and not (isinstance(v, (int, float)) and 0 <= v < 1):
         raise FjtuneError("tune.failure_rate_max", v, "must be in [0, 1) (or null: no such goal)")
+    v = cfg.delay_margin_min
+    if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise FjtuneError(
+            "tune.delay_margin_min", v, "must be a finite factor > 0 on both delays (or null: no such goal)"
+        )
     if not 0 <= cfg.goal_margin < 1:
         raise FjtuneError("tune.goal_margin", cfg.goal_margin, "must be in [0, 1)")
     return Goals(
         peak_torque_max=cfg.peak_torque_max,
         rms_torque_max=cfg.rms_torque_max,
         failure_rate_max=cfg.failure_rate_max,
+        delay_margin_min=None if v is None else float(v),
         margin=float(cfg.goal_margin),
     )

@@ -11,6 +11,12 @@ minus 1, at every iterate, and its gradient is the stand-in's direction. The RMS
 the worst member's RMS torque, the same way. The failure rate has no gradient: it only decides
 whether an iterate is feasible.
 
+The delay margin (``delay_margin_min`` = S) has none either. Under it the training batch holds
+each training draw twice, at its delays and at its delays times S (:func:`fjtune.tune.tune`);
+the objective is the mean (or CVaR) over both halves, the torque and failure-rate goals are the
+first half's, and the margin's g is the share of the second half that fails (verified): an
+iterate is feasible only where none does.
+
 Two ways to enforce them (``tune.goal_method``):
 
 - ``projection`` (the default): the optimiser (Adam) is fed the objective's gradient alone,
@@ -36,7 +42,8 @@ import numpy as np
 from jaxtyping import Float
 
 POWER = 16  # the members' p-norm (the per-member run's p is fjtune.sim.metrics.SMOOTH_MAX_POWER)
-GOAL_NAMES = ("peak_torque_max", "rms_torque_max", "failure_rate_max")
+GOAL_NAMES = ("peak_torque_max", "rms_torque_max", "failure_rate_max", "delay_margin_min")
+NO_GRADIENT = ("failure_rate_max", "delay_margin_min")  # counts: they decide feasibility only
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +54,7 @@ class Goals:
     peak_torque_max: float | None = None
     rms_torque_max: float | None = None
     failure_rate_max: float | None = None
+    delay_margin_min: float | None = None  # S: the same plants with both delays times S survive
     margin: float = 0.10
 
     @property
@@ -66,11 +74,15 @@ def _pnorm(values: Float[np.ndarray, " B"], jac: Float[np.ndarray, "B m"]):
     return norm, grad
 
 
-def constraints(goals: Goals, s, failure_rate: float) -> tuple[dict, dict]:
+def constraints(goals: Goals, s, failure_rate: float, nominal: int | None = None) -> tuple[dict, dict]:
     """({goal: g}, {goal: grad g}) at one iterate from its :class:`~fjtune.tune.sensitivity.Sensitivity`
     ``s``: g <= 0 is met (with the margin). Members that failed are left out of the torque goals
-    (their failure counts in the failure rate)."""
-    ok = np.asarray(s.ok, bool)
+    (their failure counts in the failure rate). ``nominal``: the members at their own delays
+    come first, so many, and the rest are them at the delays times ``delay_margin_min``
+    (``failure_rate`` is then the first part's)."""
+    ok_all = np.asarray(s.ok, bool)
+    n = len(ok_all) if nominal is None else nominal
+    ok = ok_all[:n]  # the torque goals are the plants' at their own delays
     g, grad = {}, {}
     tight = 1.0 - goals.margin
     m = np.asarray(s.d_rms_torque).shape[1]
@@ -84,14 +96,18 @@ def constraints(goals: Goals, s, failure_rate: float) -> tuple[dict, dict]:
         if not ok.any():
             g[key], grad[key] = math.inf, np.zeros(m)
             continue
-        vals, J = np.asarray(smooth)[ok], np.asarray(jac)[ok]
+        vals, J = np.asarray(smooth)[:n][ok], np.asarray(jac)[:n][ok]
         norm, dnorm = _pnorm(vals, J)
-        kappa = float(np.max(np.asarray(true)[ok])) / norm  # the stand-in scaled to the true maximum here
+        kappa = float(np.max(np.asarray(true)[:n][ok])) / norm  # the stand-in scaled to the true maximum here
         g[key] = kappa * norm / (tight * limit) - 1.0
         grad[key] = kappa * dnorm / (tight * limit)
     if goals.failure_rate_max is not None:
         g["failure_rate_max"] = failure_rate - goals.failure_rate_max
         grad["failure_rate_max"] = np.zeros(m)
+    if goals.delay_margin_min is not None:
+        scaled_ok = ok_all[n:]
+        g["delay_margin_min"] = float(np.mean(~scaled_ok)) if len(scaled_ok) else math.inf
+        grad["delay_margin_min"] = np.zeros(m)
     return g, grad
 
 
@@ -115,7 +131,7 @@ class AugmentedLagrangian:
         enters only through feasibility."""
         value, gradient, on = 0.0, 0.0, set()
         for k, gk in g.items():
-            if k == "failure_rate_max" or not math.isfinite(gk):
+            if k in NO_GRADIENT or not math.isfinite(gk):
                 continue
             lam = self.lam.get(k, 0.0)
             active = max(0.0, lam / self.rho + gk)
@@ -134,14 +150,14 @@ class AugmentedLagrangian:
 
     def observe(self, g: dict) -> None:
         """Count an evaluation; every ``every`` of them update the multipliers and rho."""
-        finite = [v for k, v in g.items() if k != "failure_rate_max" and math.isfinite(v)]
+        finite = [v for k, v in g.items() if k not in NO_GRADIENT and math.isfinite(v)]
         self._worst = max([self._worst, *[max(0.0, v) for v in finite]])
         self._count += 1
         if self._count % self.every:
             return
         before = (dict(self.lam), self.rho)
         for k, gk in g.items():
-            if k != "failure_rate_max" and math.isfinite(gk):
+            if k not in NO_GRADIENT and math.isfinite(gk):
                 self.lam[k] = max(0.0, self.lam.get(k, 0.0) + self.rho * gk)
         if self._worst > 0.5 * self._last_violation:
             self.rho = min(self.rho * self.growth, self.rho_max)
@@ -160,7 +176,7 @@ def _with_gradient(g: dict, dg: dict) -> list[tuple[float, np.ndarray]]:
     return [
         (float(g[k]), np.asarray(dg[k], float))
         for k in g
-        if k != "failure_rate_max" and math.isfinite(g[k]) and np.any(np.asarray(dg[k]) != 0)
+        if k not in NO_GRADIENT and math.isfinite(g[k]) and np.any(np.asarray(dg[k]) != 0)
     ]
 
 

@@ -19,13 +19,16 @@ from typing import Any
 import numpy as np
 from omegaconf import OmegaConf
 
-from ..config import Config, gains_of, problem_from, step_control_from
+from ..config import Config, delay_bounds, gains_of, problem_from, step_control_from
 from ..config import validate as validate_config
 from ..config.schema import PointConfig
 from ..errors import FjtuneError
 from ..io import save_figure, write_json, write_npz, write_text
 from ..report.tune_figures import closed_loops, cost_history, trade_off_front
 from ..sim.params import GAIN_NAMES
+from ..study.confidence import Decision, failure_upper_bound
+from ..study.margin import draws_to_decide
+from ..study.statements import point_decisions
 from ..study.tables import csv_text
 from ..tune import TrainingObjective, gains_text, tune
 from ..tune.adversary import adversary_from, worst_cases
@@ -35,6 +38,7 @@ from ..tune.baseline import random_search
 from ..tune.evaluation import (
     HELDOUT_KEYS,
     WORST_KEYS,
+    delay_runs,
     goals_met,
     heldout_runs,
     shortfall,
@@ -88,6 +92,8 @@ def validate(c: Config) -> None:
         )
     if t.heldout_candidates < 1:
         raise FjtuneError("tune.heldout_candidates", t.heldout_candidates, "must be >= 1")
+    if t.delay_margin_min is not None:
+        validate_delay_margin(c)
     if t.adversary:
         check_adversary(c, problem_from(c))
     if t.mode not in MODES:
@@ -103,6 +109,110 @@ def validate(c: Config) -> None:
             next(iter(given.values())),
             "is read by tune.mode=evaluate only (the descent starts at tune.start)",
         )
+
+
+def validate_delay_margin(c: Config) -> None:
+    """``tune.delay_margin_min`` against the experiment: delays to scale, runs longer than the
+    scaled delays, held-out draws that can decide the check, and no part that ignores it."""
+    t, S = c.tune, c.tune.delay_margin_min
+    assert S is not None  # called only where the goal is set
+    longest = max(delay_bounds(c, drawn=True))
+    if longest == 0:
+        raise FjtuneError(
+            "tune.delay_margin_min",
+            S,
+            "scales both delays, and both are 0 in this experiment (plant.tau1, plant.tau2, montecarlo.tau1/tau2): "
+            "a factor on them changes nothing",
+        )
+    horizon = min(c.sim.t_end, training_settings(c).t_end)
+    if S * longest >= horizon:  # the whole run would see the constant initial history
+        raise FjtuneError(
+            "tune.delay_margin_min",
+            S,
+            f"takes the longest delay to {S * longest:g} s, not shorter than the run ({horizon:g} s: sim.t_end, "
+            "tune.t_end): a smaller factor or a longer run",
+        )
+    level, confidence = c.sweep.failure_level, c.sweep.confidence
+    if failure_upper_bound(0, t.heldout_seeds, confidence) >= level:
+        raise FjtuneError(
+            "tune.heldout_seeds",
+            t.heldout_seeds,
+            f"cannot decide tune.delay_margin_min: with no failure, {draws_to_decide(level, confidence)} held-out "
+            f"draws are needed to decide failure probability < sweep.failure_level={level:g} at "
+            f"sweep.confidence={confidence:g}",
+        )
+    for key, on, why in (
+        ("tune.adversary", t.adversary, "the worst case would replace a training member at the scaled delays"),
+        ("tune.random_search", t.random_search and t.front, "the baseline trains at the draws' own delays only"),
+    ):
+        if on:
+            raise FjtuneError(key, True, f"is not combined with tune.delay_margin_min: {why}")
+
+
+def delay_check(cfg: Config, problem, held, labels: dict, factor: float, step) -> dict[str, dict]:
+    """{label: the delay margin's held-out check}: the verdicts' counts with both delays times
+    ``factor`` and whether the failure probability there is decided below sweep.failure_level at
+    sweep.confidence, every unresolved draw counted as a failure (:func:`point_decisions`)."""
+    counts = delay_runs(
+        problem.robot,
+        problem.controller,
+        problem.settings,
+        held,
+        labels,
+        factor,
+        step=step,
+        memory_budget_mb=cfg.sim.memory_budget_mb,
+        progress=cfg.sim.progress,
+    )
+    level, confidence = cfg.sweep.failure_level, cfg.sweep.confidence
+    out = {}
+    for label, n in counts.items():
+        decision = Decision(int(point_decisions(n["failed"], n["unresolved"], n["draws"], level, confidence)))
+        out[label] = {
+            **n,
+            "failure_hi": float(failure_upper_bound(n["failed"] + n["unresolved"], n["draws"], confidence)),
+            "failure_level": level,
+            "confidence": confidence,
+            "decision": decision.label,
+            "met": decision == Decision.BELOW,
+        }
+    return out
+
+
+def counts_text(d: dict) -> str:
+    return f"{d['failed']} failed, {d['unresolved']} unresolved of {d['draws']} with both delays x {d['factor']:g}"
+
+
+def delay_record(cfg: Config, res, heldout: dict, chosen: str | None) -> dict:
+    """tune.json's ``delay_margin``: the goal, the start's and the tuned design's check, met or
+    not, and (where no candidate keeps it) why and what to try, said in one warning line too."""
+    S = res.goals.delay_margin_min
+    check = {label: h["delay_margin"] for label, h in heldout.items()}
+    rec: dict[str, Any] = {
+        "goal": S,
+        "factor": S,
+        "failure_level": cfg.sweep.failure_level,
+        "confidence": cfg.sweep.confidence,
+        "initial": check["initial"],
+        "tuned": check[chosen] if chosen else None,
+        "met": bool(chosen and check[chosen]["met"]),
+    }
+    candidates = [label for label in check if label != "initial"]
+    if not any(check[label]["met"] for label in candidates):
+        if candidates:
+            best = min(candidates, key=lambda label: check[label]["failed"] + check[label]["unresolved"])
+            why = f"no candidate keeps it on the held-out draws (the best: {counts_text(check[best])})"
+        elif not any(h["g_delay_margin_min"] <= 0 for h in res.history):
+            why = f"no iterate kept every training draw bounded with both delays x {S:g}"
+        else:
+            why = "no iterate met every hard goal on the training draws"
+        rec["note"] = (
+            f"tune.delay_margin_min={S:g}: {why}; try a smaller factor, more tune.steps or tune.train_seeds, a wider "
+            f"box (tune.lower_factor, tune.upper_factor), or see the start's margin with `python -m fjtune margin "
+            f"+experiment={cfg.name} margin.direction=delays`"
+        )
+        print(f"fjtune: warning: {rec['note']}", file=sys.stderr, flush=True)
+    return rec
 
 
 def validate_search(c: Config) -> None:
@@ -256,6 +366,11 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
         memory_budget_mb=cfg.sim.memory_budget_mb,
         progress=cfg.sim.progress,
     )
+    S = res.goals.delay_margin_min
+    if S is not None:
+        step_held = step or step_control_from(cfg, verify_default=True)
+        for label, d in delay_check(cfg, problem, held, labels, S, step_held).items():
+            heldout[label]["delay_margin"] = d
     met = [label for label in labels if label != "initial" and all(goals_met(res.goals, heldout[label]).values())]
     # The lowest training cost among those that meet them (held_out_order: cheapest, then the fallbacks).
     chosen = min(met, key=lambda label: res.history[evaluation[label]]["cost"]) if met else None
@@ -264,6 +379,8 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
         _warn_fallback(t, res.goals, heldout, cheapest, chosen)
     theorem = theorem_beside(cfg, labels)
     rec = _record(res, heldout, theorem, chosen, labels, res.goals) | {"first_stage": first_stage}
+    if S is not None:
+        rec["delay_margin"] = delay_record(cfg, res, heldout, chosen)
     stuck = stalled(res.history, int(np.shape(train.gains)[0]))
     if stuck:
         rec["warning"] = stuck
@@ -294,8 +411,15 @@ def stalled(history: list, members: int) -> str | None:
 def _warn_fallback(t, goals, heldout: dict, cheapest: str, chosen: str | None) -> None:
     """One line when the cheapest training-feasible design misses a goal on the held-out draws:
     the training draws' worst understated the held-out worst, and what is reported instead."""
-    missed = {k: v for k, v in shortfall(goals, heldout[cheapest]).items() if v > 0}
-    what = ", ".join(f"tune.{k} by {100 * v:+.3g} %" for k, v in missed.items())
+    missed = {k: v for k, v in shortfall(goals, heldout[cheapest]).items() if v > 0 and k != "delay_margin_min"}
+    if goals.delay_margin_min is not None and not heldout[cheapest]["delay_margin"]["met"]:
+        missed["delay_margin_min"] = 0.0  # said by its counts, not by a relative miss
+    what = ", ".join(
+        f"tune.{k} ({counts_text(heldout[cheapest]['delay_margin'])})"
+        if k == "delay_margin_min"
+        else f"tune.{k} by {100 * v:+.3g} %"
+        for k, v in missed.items()
+    )
     instead = (
         f"reporting {chosen} (held-out RMS error {heldout[chosen]['rms_error']:.4g} against "
         f"{heldout[cheapest]['rms_error']:.4g})"
@@ -341,6 +465,8 @@ def main(cfg: Config, outdir: Path) -> dict | float:
             "step": [e["dt"] for e in h],
             "numerical_failures": [e["numerical_failures"] for e in h],
             "failures": [e["failures"] for e in h],
+            # the training draws at both delays x tune.delay_margin_min that fail, per evaluation
+            **({"delay_failures": [e["delay_failures"] for e in h]} if res.goals.delay_margin_min else {}),
             "objective": dataclasses.asdict(res.objective),
             "train_ids": [0, t.train_seeds],
             "heldout_ids": [t.heldout_start, t.heldout_start + t.heldout_seeds],
@@ -605,6 +731,12 @@ def summary(name: str, out: dict, start, tuned) -> str:
         lines.append(
             "  hard goals on the held-out draws: "
             + ", ".join(f"{k} {'met' if v else 'NOT met'}" for k, v in out["tuned"]["goals_met"].items())
+        )
+    if "delay_margin" in out:
+        d = out["delay_margin"]
+        lines.append(
+            f"  delay margin on the held-out draws: tuned {counts_text(d['tuned'])} "
+            f"({'met' if d['met'] else 'NOT met'}; initial: {counts_text(d['initial'])})"
         )
     th = out["tuned"]["theorem31"]
     lines.append(
