@@ -49,8 +49,8 @@ def main() -> None:
 
     fjtune.configure()
     from fjtune.sim import compiler, forward, scan, shard
+    from fjtune.sim.engine import Engine, _reference_rows
     from fjtune.sim.montecarlo import draw
-    from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.sim.step import reference_table
     from fjtune.sim.tangent import _join, _split
     from fjtune.tune.sensitivity import log_gains_setter

@@ -8,7 +8,7 @@ On a box whose speed drifts by tens of percent within an hour, two runs of a ben
 apart do not compare; two programs compiled in one process and timed in turns do. The commit's
 ``fjtune/`` is unpacked with ``git archive`` into ``.cache/against-REV/fjtune_REV/`` (its
 absolute imports renamed) and imported beside the working tree's ``fjtune``. Both run the
-engine's own launches (``simulate._run``; ``tune.sensitivity._tangent_run`` and ``_by_jacfwd``)
+engine's own launches (``engine._run``; ``tune.sensitivity._tangent_run`` and ``_by_jacfwd``)
 on the same two_link Monte-Carlo batch (the working tree's config, converted to the commit's
 dataclasses), every program compiled before any is timed.
 
@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import importlib.util
 import io
 import re
 import subprocess
@@ -79,7 +80,9 @@ def program(package: str, kind: str, members: int, seconds: float):
     import fjtune
     from fjtune.sim.montecarlo import draw
 
-    sim = importlib.import_module(f"{package}.sim.simulate")
+    # the engine's module (revisions before sim/engine.py held it in sim/simulate.py)
+    home = "engine" if importlib.util.find_spec(f"{package}.sim.engine") else "simulate"
+    sim = importlib.import_module(f"{package}.sim.{home}")
     sens = importlib.import_module(f"{package}.tune.sensitivity")
     cfg = fjtune.config.load_config("two_link", f"sim.t_end={seconds}")
     p = fjtune.config.problem_from(cfg)

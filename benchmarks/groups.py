@@ -34,6 +34,7 @@ def main() -> None:
     fjtune.configure()
     import jax
 
+    from fjtune.sim import shard
     from fjtune.sim import simulate as sim
     from fjtune.sim.montecarlo import draw
 
@@ -50,7 +51,7 @@ def main() -> None:
     base = draw(p.params, cfg.montecarlo, cfg.seed, np.arange(a.seeds))
     parts = [jax.tree.map(np.asarray, base.replace(gains=np.asarray(base.gains) * s)) for s in a.scales]
     batch = jax.tree.map(lambda *x: np.concatenate(x), *parts)
-    real = sim.placements
+    real = shard.placements
     ways = {"side by side": real, "split": lambda groups, *_, **__: [None] * len(groups)}
     print(
         f"# fjtune groups benchmark: {platform.processor() or platform.machine()}, {jax.device_count()} devices, "
@@ -61,13 +62,13 @@ def main() -> None:
     try:
         for r in range(a.rounds + 1):  # round 0 compiles
             for w, f in ways.items():
-                sim.placements = f
+                shard.placements = f
                 t0 = time.perf_counter()
                 out[w] = sim.simulate(p, batch).metrics
                 if r:
                     times[w].append(time.perf_counter() - t0)
     finally:
-        sim.placements = real
+        shard.placements = real
     m = out["side by side"]
     steps = {float(d): int(np.sum(m["dt"] == d)) for d in np.unique(m["dt"])}
     print(

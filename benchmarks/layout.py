@@ -3,7 +3,7 @@
     python benchmarks/layout.py [--parts tile rerun emitters] [--members 2048] [--reruns 192]
                                 [--tangent-members 128] [--t-end 2]
 
-tile: ``sim.simulate.CPU_TILE`` (members per CPU device and compiled call) at 256, 128 and 64
+tile: ``sim.engine.CPU_TILE`` (members per CPU device and compiled call) at 256, 128 and 64
     on the same Monte-Carlo batch (two_link, both CPU devices), each compiled before it is timed.
 rerun: what a sweep's grouping of chunks buys the verification: ``--reruns`` members at a
     quarter of the accuracy step (the re-run step) as one batch and as two halves (two chunks
@@ -48,7 +48,7 @@ def main() -> None:
     import fjtune
 
     fjtune.configure()
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import engine as sim
     from fjtune.sim.montecarlo import draw
 
     cfg = fjtune.config.load_config("two_link", f"sim.t_end={a.t_end}")
@@ -104,7 +104,7 @@ def main() -> None:
 
 def emitters(a, problem, engine, params, train) -> None:
     from fjtune.sim import compiler, forward, tangent
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import engine as sim
     from fjtune.tune import sensitivity
 
     print(

@@ -124,8 +124,8 @@ def measure(kind: str, batch: int, t_end: float) -> dict:
     import numpy as np
 
     from fjtune.sim import compiler, forward, shard, tangent
+    from fjtune.sim.engine import Engine, _reference_rows
     from fjtune.sim.params import with_gains
-    from fjtune.sim.simulate import Engine, _reference_rows
     from fjtune.tune.sensitivity import GRADIENTS, log_gains_setter
 
     _, robot, kind_, base, settings, params = _problem(batch, t_end)

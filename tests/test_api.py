@@ -281,14 +281,14 @@ def test_configure_runs_loops_whole_with_the_same_numbers():
     delays): the measures agree to the bit."""
     code = (
         "import json, jax, numpy as np, fjtune; fjtune.configure()\n"
-        "from fjtune.sim import simulate as sim\n"
+        "from fjtune.sim import engine\n"
         "from fjtune.sim.montecarlo import draw\n"
         "c = fjtune.config.load_config('single_link', 'sim.t_end=0.3'); p = fjtune.config.problem_from(c)\n"
         "params = jax.tree.map(np.asarray, draw(p.params, c.montecarlo, c.seed, np.arange(3)))\n"
         "m = fjtune.simulate(p, params).metrics\n"
-        "stepper = sim.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)\n"
-        "rows, idx = sim._reference_rows(params)\n"
-        "text = sim._run.full.lower(stepper, params, rows, idx, shared_delays=True).compile().as_text()\n"
+        "stepper = engine.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)\n"
+        "rows, idx = engine._reference_rows(params)\n"
+        "text = engine._run.full.lower(stepper, params, rows, idx, shared_delays=True).compile().as_text()\n"
         "print(json.dumps({'whole': 'xla_cpu_small_call' in text,"
         " 'metrics': {k: np.asarray(v).tolist() for k, v in sorted(m.items())}}))"
     )

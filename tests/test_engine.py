@@ -218,7 +218,7 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
     two_link step do 2.13x the adds, subtracts, multiplies and divides of the program it was
     given (12-17). The step computes them once (fjtune.fusion.computed_once): 1.42x
     measured with it, 1.8x is the bound."""
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import engine
     from fjtune.sim.montecarlo import draw
 
     from helpers import step_arithmetic
@@ -226,9 +226,9 @@ def test_compiled_step_does_not_repeat_its_arithmetic():
     cfg = load_config("two_link", "sim.t_end=0.05")
     p = problem_from(cfg)
     params = jax.tree.map(lambda a: np.asarray(a, np.float64), draw(p.params, cfg.montecarlo, cfg.seed, np.arange(8)))
-    stepper = sim.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)
-    rows, idx = sim._reference_rows(params)
-    lowered = sim._run.full.lower(stepper, params, rows, idx, shared_delays=True)
+    stepper = engine.Engine(p.robot, p.controller, p.settings).stepper(p.settings.dt)
+    rows, idx = engine._reference_rows(params)
+    lowered = engine._run.full.lower(stepper, params, rows, idx, shared_delays=True)
     given, compiled = step_arithmetic(lowered.as_text(dialect="hlo")), step_arithmetic(lowered.compile().as_text())
     assert given > 0 and compiled / given < 1.8
 
@@ -317,13 +317,12 @@ def test_narrow_launches_at_a_step_and_a_quarter_of_it_share_one_program_and_the
     run computes, to the bit, what the same step computes with the buffer only as long as it
     needs (a separately compiled program); where the memory budget cannot hold the longer
     buffers, the buffer stays as it was."""
-    from fjtune.sim import shard
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import engine, shard
     from fjtune.sim.montecarlo import draw
 
     cfg = load_config("single_link", "sim.t_end=0.3")
     p = problem_from(cfg)
-    eng = sim.Engine(p.robot, p.controller, p.settings)
+    eng = engine.Engine(p.robot, p.controller, p.settings)
     narrow = shard.WIDE_PER_DEVICE
     lengths = [eng.program_settings(p.settings.dt / 2**j, narrow).buffer_len for j in range(6)]
     assert lengths[0] == lengths[1] == lengths[2] < lengths[3] == lengths[4] == lengths[5]
@@ -333,17 +332,17 @@ def test_narrow_launches_at_a_step_and_a_quarter_of_it_share_one_program_and_the
         lambda a: np.asarray(a, np.float64),
         draw(p.params, cfg.montecarlo, cfg.seed, np.arange(narrow * jax.device_count())),
     )
-    rows, idx = sim._reference_rows(params)
+    rows, idx = engine._reference_rows(params)
     placed, rows = shard.place(params, rows)
     sizes = []
     for dt in (p.settings.dt, p.settings.dt / 4):
-        shared = sim._run(eng.stepper(dt, per_device=narrow), placed, rows, idx, shared_delays=True)[0]
+        shared = engine._run(eng.stepper(dt, per_device=narrow), placed, rows, idx, shared_delays=True)[0]
         sizes.append(compiler.compiled()["forward"])
-        alone = sim._run(eng.stepper(dt), placed, rows, idx, shared_delays=True)[0]  # the buffer it needs
+        alone = engine._run(eng.stepper(dt), placed, rows, idx, shared_delays=True)[0]  # the buffer it needs
         for k in shared:
             np.testing.assert_array_equal(np.asarray(shared[k]), np.asarray(alone[k]), err_msg=f"{k} at dt={dt}")
     assert sizes[0] + 1 == sizes[1]  # the exact-length program of the first step, not a new shared one
-    tight = sim.Engine(p.robot, p.controller, p.settings, memory_budget_mb=1.0)
+    tight = engine.Engine(p.robot, p.controller, p.settings, memory_budget_mb=1.0)
     assert tight.program_settings(p.settings.dt, narrow).buffer_len == eng.at(p.settings.dt).buffer_len
 
 
@@ -352,8 +351,7 @@ def test_the_quick_and_the_full_compile_give_the_same_bits():
     QUICK_WORK member-steps, XLA's default from there), so the same member must compute the
     same bits either way: the forward run's measures and saved trajectory on Monte-Carlo draws
     (switching, both delays, perturbations)."""
-    from fjtune.sim import shard
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import engine, shard
     from fjtune.sim.montecarlo import draw
 
     cfg = load_config("single_link", "sim.t_end=0.3")
@@ -362,18 +360,18 @@ def test_the_quick_and_the_full_compile_give_the_same_bits():
         lambda a: np.asarray(a, np.float64),
         draw(p.params, cfg.montecarlo, cfg.seed, np.arange(8 * jax.device_count())),
     )
-    eng = sim.Engine(p.robot, p.controller, p.settings)
+    eng = engine.Engine(p.robot, p.controller, p.settings)
     stepper = eng.stepper(p.settings.dt)
-    rows, idx = sim._reference_rows(params)
+    rows, idx = engine._reference_rows(params)
     placed, rows = shard.place(params, rows)
     s = p.settings
     outs = [
-        sim._run.at(work)(
+        engine._run.at(work)(
             stepper, placed, rows, idx, shared_delays=True, save_stride=s.save_stride, save_points=s.save_points
         )
         for work in (0, compiler.QUICK_WORK)
     ]
-    assert sim._run.at(0) is sim._run.quick and sim._run.at(compiler.QUICK_WORK) is sim._run.full
+    assert engine._run.at(0) is engine._run.quick and engine._run.at(compiler.QUICK_WORK) is engine._run.full
     (m_quick, t_quick, _), (m_full, t_full, _) = outs
     for k in m_full:
         np.testing.assert_array_equal(np.asarray(m_quick[k]), np.asarray(m_full[k]), err_msg=k)
@@ -384,8 +382,8 @@ def test_the_quick_and_the_full_compile_give_the_same_bits():
     jac = [
         [np.asarray(j(stepper.loop, placed, h)) for h in pts(stepper, placed, rows, idx, times)]
         for pts, j in (
-            (sim._points_program.quick, sim._jacobian_program.quick),
-            (sim._points_program.full, sim._jacobian_program.full),
+            (engine._points_program.quick, engine._jacobian_program.quick),
+            (engine._points_program.full, engine._jacobian_program.full),
         )
     ]
     for a, b in zip(*jac):

@@ -15,9 +15,10 @@ import numpy as np
 import fjtune
 from fjtune import Status
 from fjtune.sim import forward, stability, verify
+from fjtune.sim.engine import Engine
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.params import StepControl, broadcast, stack
-from fjtune.sim.simulate import Engine, simulate
+from fjtune.sim.simulate import simulate
 
 # all six gains x 32 on Example 4.1: bounded, but along the run |h lambda| leaves RK4's region at
 # dt = 1 ms (the state stiffens the loop: the margin at t = 0 is 1.04, along the run 0.94)
@@ -96,7 +97,7 @@ def test_the_start_program_does_not_depend_on_the_runs_length_window_stride_or_t
     are data), and its stable steps are those of the start Jacobians at each run's own times
     (computed here on the two members alone, on one device, by a plain jit: see the next test)."""
     from fjtune.sim import compiler
-    from fjtune.sim.simulate import _reference_rows
+    from fjtune.sim.engine import _reference_rows
 
     base = fjtune.load("two_link", "sim.t_end=0.2")
     params = stack([base.params, base.params.replace(gains=base.params.gains * 3)])
@@ -129,8 +130,8 @@ def test_the_jacobians_do_not_depend_on_how_the_batch_is_placed_on_the_devices()
     differently and d(q1'')/d(q1) came out 1 ulp apart on this box's AMD EPYC (12-17), so a
     member's stable step and step margin depended on the device count."""
     from fjtune.sim import shard
+    from fjtune.sim.engine import _reference_rows, _start_jacobians
     from fjtune.sim.params import padded_chunks
-    from fjtune.sim.simulate import _reference_rows, _start_jacobians
 
     assert jax.device_count() >= 2, "the tests run on two CPU devices (fjtune.configure in conftest)"
     p = fjtune.load("two_link", "sim.t_end=0.5")
@@ -158,7 +159,7 @@ def test_jacobian_is_the_derivative_of_the_right_hand_side():
     eng = Engine(p.robot, p.controller, p.settings)
     params = stack([p.params, p.params.replace(gains=p.params.gains * 3)])
     st = eng.stepper(p.settings.dt)
-    from fjtune.sim.simulate import _reference_rows
+    from fjtune.sim.engine import _reference_rows
 
     rows, idx = _reference_rows(params)
     J = np.asarray(forward.start_jacobians(st, params, rows, idx, np.zeros(0)))[0]
@@ -207,7 +208,7 @@ def test_members_needing_different_steps_run_in_groups_with_their_own():
 def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_devices(monkeypatch):
     """Groups by step, each whole on one device at the same time, against each split over every
     device in turn: the same numbers to the bit (a placement is not part of the result)."""
-    from fjtune.sim import simulate as sim
+    from fjtune.sim import shard
 
     assert jax.device_count() >= 2, "the suite runs with a CPU device per core (fjtune.configure)"
     cfg = fjtune.config.load_config("single_link", "sim.t_end=1")
@@ -215,11 +216,11 @@ def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_dev
     scales = [1, 32, 1, 64, 32, 1, 1]
     batch = stack([p.params.replace(gains=p.params.gains * s) for s in scales])
     seen = []
-    real = sim.placements
-    monkeypatch.setattr(sim, "placements", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
+    real = shard.placements
+    monkeypatch.setattr(shard, "placements", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
     side = simulate(p, batch, step=StepControl(auto=True)).metrics
     assert len(set(side["dt"])) == 3 and sorted({d for s in seen for d in s if d is not None}) == [0, 1]
-    monkeypatch.setattr(sim, "placements", lambda groups, *a, **k: [None] * len(groups))
+    monkeypatch.setattr(shard, "placements", lambda groups, *a, **k: [None] * len(groups))
     split = simulate(p, batch, step=StepControl(auto=True)).metrics
     for k in side:
         np.testing.assert_array_equal(side[k], split[k], err_msg=k)
@@ -255,7 +256,7 @@ def test_a_draws_stable_step_does_not_depend_on_its_launch():
 
 
 def test_placements_put_small_groups_on_the_least_loaded_device_most_steps_first(monkeypatch):
-    from fjtune.sim.simulate import SIDE_BY_SIDE_MAX, SMALL_GROUP, placements
+    from fjtune.sim.shard import SIDE_BY_SIDE_MAX, SMALL_GROUP, placements
 
     monkeypatch.setattr(jax, "device_count", lambda: 2)
     few, mid, many = np.arange(SMALL_GROUP), np.arange(SMALL_GROUP + 1), np.arange(SIDE_BY_SIDE_MAX + 1)

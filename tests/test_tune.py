@@ -89,7 +89,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
     measures and derivatives are its own, whatever the chunking (the derivatives to rounding)."""
     import jax
 
-    from fjtune.sim import simulate
+    from fjtune.sim import engine
     from fjtune.tune import sensitivity
 
     c, robot, kind, base, settings, _ = setup()
@@ -102,7 +102,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
     whole = make()(theta)
     assert calls == [2 * TRAIN]
     calls.clear()
-    monkeypatch.setattr(simulate, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
+    monkeypatch.setattr(engine, "CPU_TILE", TRAIN // jax.device_count())  # chunks of TRAIN
     split = make()(theta)
     assert calls == [TRAIN, TRAIN] and jax.default_backend() == "cpu"
     for name in ("rms_error", "rms_torque", "smooth_peak"):
@@ -136,8 +136,8 @@ def _lowered(program: str):
     (the step, not the run's length, is what takes the time)."""
     import jax
 
-    from fjtune.sim import shard, simulate
-    from fjtune.sim.simulate import Engine, _reference_rows
+    from fjtune.sim import engine, shard
+    from fjtune.sim.engine import Engine, _reference_rows
     from fjtune.tune import sensitivity
 
     c, robot, kind, base, settings, train = setup()
@@ -147,7 +147,7 @@ def _lowered(program: str):
     params, rows = shard.place(params, rows)
     theta, free = jnp.log(jnp.asarray(base.gains)), tuple(range(6))
     if program == "forward":
-        return simulate._run.full.lower(
+        return engine._run.full.lower(
             stepper, params, rows, idx, shared_delays=True, save_stride=0, jac_points=StepControl().jac_points
         )
     if program == "sensitivity":

@@ -33,9 +33,10 @@ import numpy as np
 from ..config import Config, gains_of, load, load_config, problem_from, step_control_from
 from ..errors import FjtuneError
 from ..io import INSTALLED, PACKAGE, save_figure, write_json, write_text
+from ..sim.engine import Engine
 from ..sim.metrics import METRIC_NAMES
 from ..sim.params import GAIN_NAMES, stack
-from ..sim.simulate import Engine, auto_dt, simulate
+from ..sim.simulate import auto_dt, simulate
 from ..sim.status import Status
 from ..study import sequential
 from ..study.grid import Grid

@@ -3,7 +3,9 @@
 With one device everything passes through untouched. With several (GPUs on one host, or every
 process's devices after :func:`initialize`), each chunk's members are split evenly over the
 devices and the distinct reference rows are replicated; members never interact, so each device
-runs its share of the same program and the numbers do not change.
+runs its share of the same program and the numbers do not change. A small group of members
+(at one step) runs whole on one device instead, beside other groups on the others:
+:func:`placements` decides which groups, and where.
 
 Several processes (``jax.distributed``) run the same program on the same host data: every
 process builds the whole chunk, fills only its own devices' shards (:func:`place`) and gets
@@ -15,6 +17,7 @@ decision, :func:`same_everywhere` checks that they run the same thing.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 
 import jax
 import numpy as np
@@ -48,6 +51,49 @@ def side_by_side() -> bool:
     """Whether a chunk may run whole on one device while others run other chunks: several
     devices, all in this process (across processes every chunk is split over all of them)."""
     return jax.process_count() == 1 and jax.device_count() > 1
+
+
+# A group of a few dozen members is bound by dispatch, not arithmetic, so splitting it over
+# devices buys nothing (docs/performance.md, "Small groups on one device"). So a group of at most
+# SMALL_GROUP runs whole on one device, padded to WIDE_PER_DEVICE (16 too;
+# Engine.chunk_size_at): one placement and one size, so one compiled program per step for every
+# small group (a lone member, verification's re-runs of a few), and the bits of larger chunks
+# (split 2 per device, the paper's two_link case with its trajectory saved had an RMS error 1 ulp
+# away from the same member among 40: tests/test_stability.py); and where a call has several
+# groups of at most SIDE_BY_SIDE_MAX (members at different steps), those run whole too, the
+# devices running them at the same time.
+SMALL_GROUP = 16
+SIDE_BY_SIDE_MAX = 64
+
+
+def placements(
+    groups: list[tuple[float, np.ndarray]], footprint: Sequence[float] | None = None, budget: float = np.inf
+) -> list[int | None]:
+    """For each (step, members) group, the device it runs whole on, or None (split over all
+    devices): small groups (:data:`SMALL_GROUP`; with two or more, up to
+    :data:`SIDE_BY_SIDE_MAX`) go to the least loaded device, the most steps first (the load
+    is steps: their cost is dispatch). ``footprint``: each group's bytes while it runs; groups
+    on different devices run at once, so a group that would take their sum past ``budget`` (or
+    past the largest group's own footprint, if more) queues behind the largest on its device."""
+    out: list[int | None] = [None] * len(groups)
+    if not side_by_side():
+        return out
+    size = [len(idx) for _, idx in groups]
+    whole = [i for i, n in enumerate(size) if n <= SMALL_GROUP]
+    beside = [i for i, n in enumerate(size) if SMALL_GROUP < n <= SIDE_BY_SIDE_MAX]
+    if len(whole) + len(beside) >= 2:
+        whole += beside
+    foot = np.zeros(len(groups)) if footprint is None else np.asarray(footprint, float)
+    limit = max(budget, float(foot.max(initial=0.0)))
+    load, peak = np.zeros(jax.device_count()), np.zeros(jax.device_count())
+    for i in sorted(whole, key=lambda i: groups[i][0]):  # the smallest step has the most steps
+        d = int(np.argmin(load))
+        if peak.sum() - peak[d] + max(peak[d], foot[i]) > limit:
+            d = int(np.argmax(peak))
+        out[i] = d
+        load[d] += 1.0 / groups[i][0]
+        peak[d] = max(peak[d], foot[i])
+    return out
 
 
 @functools.cache

@@ -24,10 +24,11 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..provenance import versions
 from ..sim import shard
+from ..sim.memory import chunk_size_for
 from ..sim.metrics import METRIC_NAMES
 from ..sim.montecarlo import drawn_numbers
 from ..sim.params import SimParams, SimSettings, StepControl
-from ..sim.simulate import chunk_size_for, simulate
+from ..sim.simulate import simulate
 from .axes import with_value
 from .grid import Grid, grid_from
 from .samples import sample_params, tau_bound

@@ -2,7 +2,7 @@
 
 Theorem 3.1's conditions are sufficient and often far from necessary; before them a user wants
 to know whether the gains stabilise the loop locally. The Jacobian here is the one the step
-control already takes (:meth:`fjtune.sim.simulate.Engine.start_jacobians`): d(dy/dt)/dy of the
+control already takes (:meth:`fjtune.sim.engine.Engine.start_jacobians`): d(dy/dt)/dy of the
 whole closed loop (plant and controller states) at t = 0, with the delayed forces H1, H2, the
 switching signals and theta held at their start values. It is the linearisation of the
 delay-free part of the loop, so it says nothing about stability lost to the delays (a margin
@@ -19,8 +19,8 @@ from jaxtyping import Complex, Float
 
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
+from ..sim.engine import Engine
 from ..sim.params import SimParams, SimSettings, batch_size
-from ..sim.simulate import Engine
 
 
 def state_names(n: int, size: int) -> list[str]:

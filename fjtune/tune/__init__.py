@@ -21,8 +21,8 @@ from jaxtyping import Float
 
 from ..control import Controller, ObserverController
 from ..model.robots import Robot
+from ..sim.memory import chunk_size_for
 from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
-from ..sim.simulate import chunk_size_for
 from . import objective
 from .goals import AugmentedLagrangian, Goals, constraints, feasible, project_linearized, tangent_gradient
 from .loop import Descent, Optimiser, descend

@@ -24,8 +24,8 @@ from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..runtime import Keyed, release_programs_if_crowded
 from ..sim import compiler, forward, shard, tangent
+from ..sim.engine import Engine, _reference_rows
 from ..sim.params import SimParams, SimSettings
-from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
 
 
@@ -136,7 +136,7 @@ def sensitivity_fn(
 ) -> Callable[[Float[Array, " m"]], Sensitivity]:
     """theta -> :class:`Sensitivity` of every member of ``params`` at gains ``theta``, at step
     ``dt`` (default ``settings.dt``, which the steps sharing a program are counted from:
-    :meth:`~fjtune.sim.simulate.Engine.program_settings`).
+    :meth:`~fjtune.sim.engine.Engine.program_settings`).
 
     ``params.gains`` supply the frozen gains. The batch is cut into chunks of at most
     ``chunk_size`` as :func:`fjtune.simulate` cuts it (split over the devices), once, with their

@@ -19,8 +19,8 @@ import numpy as np
 from ..control import Controller
 from ..model.robots import Robot
 from ..sim import stability
+from ..sim.engine import Engine, _take
 from ..sim.params import SimParams, SimSettings, StepControl, with_gains
-from ..sim.simulate import Engine, _take
 from ..sim.status import Status
 from .sensitivity import Sensitivity, sensitivity_fn
 

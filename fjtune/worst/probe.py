@@ -32,8 +32,8 @@ from jaxtyping import Array, Float
 from ..control import Controller
 from ..model.robots import Robot
 from ..sim import compiler, forward, shard
+from ..sim.engine import Engine, _reference_rows
 from ..sim.params import SimParams, SimSettings
-from ..sim.simulate import Engine, _reference_rows
 from ..sim.status import Status
 from ..sim.uncertainty import Box
 from .measures import needs_trajectory, stand_in
