@@ -54,7 +54,7 @@ def help_text() -> str:
     lines = [USAGE, "", "verbs:"] + [f"  {v:<{width}}  {what}" for v, what in VERBS.items()]
     for title, folder in (
         ("experiments (+experiment=NAME)", shipped("conf") / "experiment"),
-        ("robots (robot=NAME)", shipped("conf") / "robot"),
+        ("robots (plant.robot=NAME, or a spec file's path)", shipped("conf") / "robot"),
         ("sweep specs (sweep=NAME)", shipped("sweeps") / "sweep"),
     ):
         if _choices(folder):

@@ -5,6 +5,7 @@ import json
 import re
 import sys
 
+import fjtune.config
 from fjtune.cli import main
 
 from helpers import REPO, assert_refused, run_cli
@@ -71,6 +72,11 @@ def test_help_lists_the_experiments_robots_and_sweep_specs(capsys):
     for folder in (REPO / "conf" / "experiment", REPO / "conf" / "robot", REPO / "sweeps" / "sweep"):
         for p in folder.glob("*.yaml"):
             assert re.search(rf"\b{p.stem}\b", out), (p, out)
+    # Each heading's KEY=NAME is a key that composes: the robots' heading once named a key
+    # ("robot=") that the config does not have.
+    keys = re.findall(r"^\w[\w ]* \((\S+)=NAME[^)]*\):$", out, re.MULTILINE)
+    assert keys == ["+experiment", "plant.robot", "sweep"], out
+    fjtune.config.load_config("single_link", *(f"{k}={v}" for k, v in zip(keys[1:], ("single_link", "delays"))))
 
 
 def _trailing_comments(cls: str) -> dict[str, str]:
