@@ -4,6 +4,8 @@ measured in the same run, and a numba loop.
 
     python benchmarks/simulate.py [--batches 1 256 1024 4096] [--montecarlo 1024 4096] [--t-end 20]
                                   [--no-baseline] [--kernels] [--dtype float32]
+    python benchmarks/simulate.py --robots [two_link planar_3link planar_3link_chain panda]
+                                  [--montecarlo 256 1024] [--t-end 1]
 
 Members differ in their gains (--batches: one perturbation) or are Monte-Carlo draws
 (--montecarlo: every member's perturbation its own, as in a robustness study). Each batch size
@@ -12,6 +14,15 @@ trajectory-steps per second, ms per trajectory, compile time, peak RSS, the base
 throughput and the speed-up over it, and the numba loop's figures. ``--kernels`` adds each row
 run with ``FJTUNE_WHOLE_LOOPS=0`` (today's engine, its time loop as separate kernels: as before
 the whole loops of 12-17 evening), in the same run.
+
+``--robots``: instead, the robots side by side, Monte-Carlo batches of each (``--montecarlo``)
+over ``--t-end`` seconds of its experiment: ``two_link`` (Example 4.2), ``planar_3link`` (its
+shipped SymPy-expression spec), ``planar_3link_chain`` (the same arm as a Newton-Euler chain,
+tests/data/planar_3link_chain.yaml), ``panda`` (n = 7, conf/experiment/panda.yaml). Each robot
+runs in a fresh subprocess with an empty compilation cache, its batches in turn: a batch's first
+run, less its second, is its compile (tracing and XLA; a later batch compiles only the start's
+points and Jacobians again, which take the whole batch's shape), the second its steady
+throughput. Each row ends with the load average.
 """
 
 from __future__ import annotations
@@ -33,7 +44,20 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
+# name: (experiment, overrides, form of M and G)
+ROBOTS = {
+    "two_link": ("two_link", (), "expressions"),
+    "planar_3link": ("planar_3link", (), "expressions (SymPy)"),
+    "planar_3link_chain": (
+        "planar_3link",
+        (f"plant.robot={HERE.parent / 'tests' / 'data' / 'planar_3link_chain.yaml'}",),
+        "chain (Newton-Euler)",
+    ),
+    "panda": ("panda", (), "chain (Newton-Euler, URDF)"),
+}
+
+
+def engine(batch: int, t_end: float, dtype: str, members: str, name: str = "two_link") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -42,7 +66,8 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     from fjtune.sim.montecarlo import draw
     from fjtune.sim.simulate import simulate
 
-    cfg = fjtune.config.load_config("two_link", f"sim.t_end={t_end}")
+    experiment, overrides, _ = ROBOTS[name]
+    cfg = fjtune.config.load_config(experiment, f"sim.t_end={t_end}", *overrides)
     problem = fjtune.config.problem_from(cfg)
     cfg, robot, controller, params, settings = (
         cfg,
@@ -66,6 +91,8 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
     run = time.perf_counter() - t0
     steps = batch * settings.n_steps
     return {
+        "robot": name,
+        "n": robot_n(problem),
         "batch": batch,
         "members": members,
         "run_s": run,
@@ -73,7 +100,41 @@ def engine(batch: int, t_end: float, dtype: str, members: str) -> dict:
         "steps_per_s": steps / run,
         "peak_rss_mb": _peak_rss_mb(),
         "ok": int(fjtune.Status.is_ok(res.metrics["status"]).sum()),
+        "load": os.getloadavg()[0],
     }
+
+
+def robot_n(problem) -> int:
+    return int(problem.params.x0.shape[0]) // 4
+
+
+def robots(names: list[str], batches: list[int], t_end: float, dtype: str, numba: dict) -> None:
+    """The robots side by side: one fresh subprocess and empty compilation cache per robot."""
+    import tempfile
+
+    print(
+        f"{'robot':>18} {'n':>2} {'form':>27} {'batch':>6} {'traj-steps/s':>13} {'run s':>7} "
+        f"{'compile s':>10} {'peak RSS MB':>12} {'ok':>5} {'vs numba':>9} {'load':>5}"
+    )
+    for name in names:
+        with tempfile.TemporaryDirectory(prefix="fjtune-bench-cache-") as cache:
+            env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache}
+            cmd = [sys.executable, __file__, "--t-end", str(t_end), "--dtype", dtype, "--robot", name]
+            proc = subprocess.Popen(
+                [*cmd, "--one-batches", *map(str, batches)], stdout=subprocess.PIPE, text=True, env=env
+            )
+            for line in proc.stdout:  # one JSON line per batch, as each is measured
+                if not line.startswith("{"):
+                    continue
+                r = json.loads(line)
+                print(
+                    f"{name:>18} {r['n']:>2} {ROBOTS[name][2]:>27} {r['batch']:>6} {r['steps_per_s']:>13.3g} "
+                    f"{r['run_s']:>7.2f} {r['compile_s']:>10.1f} {r['peak_rss_mb']:>12.0f} {r['ok']:>5} "
+                    f"{r['steps_per_s'] / numba['steps_per_s']:>8.2g}x {r['load']:>5.2f}",
+                    flush=True,
+                )
+            if proc.wait():
+                print(f"{name:>18} failed (exit {proc.returncode})", flush=True)
 
 
 def baseline(t_end: float) -> dict:
@@ -150,7 +211,19 @@ def main() -> None:
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--members", default="gains", help=argparse.SUPPRESS)
     ap.add_argument("--baseline", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--robots",
+        nargs="*",
+        choices=list(ROBOTS),
+        help="the robots side by side at the --montecarlo batches (default: all of them)",
+    )
+    ap.add_argument("--robot", default="two_link", help=argparse.SUPPRESS)
+    ap.add_argument("--one-batches", type=int, nargs="*", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.one_batches is not None:
+        for b in a.one_batches:
+            print(json.dumps(engine(b, a.t_end, a.dtype, "montecarlo", a.robot)), flush=True)
+        return
     if a.one is not None:
         print(json.dumps(engine(a.one, a.t_end, a.dtype, a.members)))
         return
@@ -168,16 +241,21 @@ def main() -> None:
         .stdout.strip()
         .splitlines()[-1]
     )
-    print(f"# fjtune engine benchmark: Example 4.2, {a.t_end:g} s at dt = 1 ms, {a.dtype}")
+    what = "robots side by side, Monte-Carlo batches" if a.robots is not None else "Example 4.2"
+    print(f"# fjtune engine benchmark: {what}, {a.t_end:g} s at dt = 1 ms, {a.dtype}")
     print(
         f"# {platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
-        f"{time.strftime('%Y-%m-%d')}"
+        f"{time.strftime('%Y-%m-%d %H:%M')}, load average {os.getloadavg()[0]:.2f}"
     )
     base = call("--baseline")
     print(
         f"numba baseline (1 trajectory): {base['steps_per_s']:.3g} steps/s, {base['run_s'] * 1e3:.1f} ms "
         f"per trajectory (+{base['reference_table_s']:.2f} s reference table, {base['compile_s']:.1f} s compile)"
     )
+    if a.robots is not None:
+        robots(a.robots or list(ROBOTS), a.montecarlo, a.t_end, a.dtype, base)
+        print(f"# {time.strftime('%H:%M')}, load average {os.getloadavg()[0]:.2f}")
+        return
     print(
         f"{'members':>11} {'batch':>6} {'traj-steps/s':>13} {'ms/trajectory':>14} {'run s':>8} "
         f"{'compile s':>10} {'peak RSS MB':>12} {'vs numba':>9} {'baseline/s':>11} {'vs baseline':>12}"
