@@ -4,7 +4,7 @@ measured in the same run, and a numba loop.
 
     python benchmarks/simulate.py [--batches 1 256 1024 4096] [--montecarlo 1024 4096] [--t-end 20]
                                   [--no-baseline] [--kernels] [--dtype float32]
-    python benchmarks/simulate.py --robots [two_link planar_3link planar_3link_chain panda]
+    python benchmarks/simulate.py --robots [two_link planar_3link planar_3link_expressions panda]
                                   [--montecarlo 256 1024] [--t-end 1]
 
 Members differ in their gains (--batches: one perturbation) or are Monte-Carlo draws
@@ -17,8 +17,8 @@ the whole loops of 12-17 evening), in the same run.
 
 ``--robots``: instead, the robots side by side, Monte-Carlo batches of each (``--montecarlo``)
 over ``--t-end`` seconds of its experiment: ``two_link`` (Example 4.2), ``planar_3link`` (its
-shipped SymPy-expression spec), ``planar_3link_chain`` (the same arm as a Newton-Euler chain,
-tests/data/planar_3link_chain.yaml), ``panda`` (n = 7, conf/experiment/panda.yaml). Each robot
+shipped spec, a Newton-Euler chain), ``planar_3link_expressions`` (the same arm as SymPy-expanded
+expressions, tests/data/planar_3link_expressions.yaml), ``panda`` (n = 7, conf/experiment/panda.yaml). Each robot
 runs in a fresh subprocess with an empty compilation cache, its batches in turn: a batch's first
 run, less its second, is its compile (tracing and XLA; a later batch compiles only the start's
 points and Jacobians again, which take the whole batch's shape), the second its steady
@@ -47,11 +47,11 @@ def _peak_rss_mb() -> float:
 # name: (experiment, overrides, form of M and G)
 ROBOTS = {
     "two_link": ("two_link", (), "expressions"),
-    "planar_3link": ("planar_3link", (), "expressions (SymPy)"),
-    "planar_3link_chain": (
+    "planar_3link": ("planar_3link", (), "chain (Newton-Euler)"),
+    "planar_3link_expressions": (
         "planar_3link",
-        (f"plant.robot={HERE.parent / 'tests' / 'data' / 'planar_3link_chain.yaml'}",),
-        "chain (Newton-Euler)",
+        (f"plant.robot={HERE.parent / 'tests' / 'data' / 'planar_3link_expressions.yaml'}",),
+        "expressions (SymPy)",
     ),
     "panda": ("panda", (), "chain (Newton-Euler, URDF)"),
 }

@@ -1,8 +1,9 @@
 """The robots shipped beyond the paper's, checked before anything is claimed about them.
 
-planar_3link's M and G are expressions SymPy expanded from the arm's energies; the chain spec of
-the same arm (tests/data/planar_3link_chain.yaml), derived by the chain's kinematics (itself
-checked against Pinocchio in test_chain.py), must give the same matrices. The gains recorded in
+planar_3link ships as a serial chain (its M and G derived by the chain's kinematics and
+Newton-Euler, both checked against Pinocchio in test_chain.py); the same arm written as the
+expressions SymPy expanded from the rods' energies (tests/data/planar_3link_expressions.yaml),
+an independent derivation, must give the same matrices. The gains recorded in
 the new robots' experiments are tune's first stage's: they must stabilise the loop at its start
 where the paper's gains do not.
 """
@@ -20,7 +21,10 @@ from helpers import REPO
 
 
 def test_planar_3link_expressions_equal_its_chain():
-    expr, chain = fjtune.load_robot("planar_3link"), fjtune.load_robot(str(REPO / "tests/data/planar_3link_chain.yaml"))
+    expr, chain = (
+        fjtune.load_robot(str(REPO / "tests/data/planar_3link_expressions.yaml")),
+        fjtune.load_robot("planar_3link"),
+    )
     assert expr.plant.param_names == chain.plant.param_names
     rng = np.random.default_rng(3)
     q = rng.uniform(-np.pi, np.pi, (3, 64))

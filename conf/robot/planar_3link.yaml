@@ -7,6 +7,9 @@
 # Perturbations as Example 4.2's: masses 0.1 sin t, stiffnesses 2 cos t, J 0.1 sin 0.5t,
 # B 0.1 cos 0.5t. No delayed terms and no disturbances: the paper's H1, H2, d1, d2 are written
 # for its two-link arm; this arm asks only whether the gains stabilise a third link.
+# The links as a serial chain: the engine takes M, C q' + G and the feedforward from recursive
+# Newton-Euler (tests/data/planar_3link_expressions.yaml is the same arm as SymPy-expanded
+# expressions; tests/test_robots.py checks they agree).
 name: planar_3link
 source: "Uniform-rod planar 3-link arm (masses 6, 4, 3 kg; lengths 1, 1, 0.8 m; K = 100 N m/rad); J = 1, B = 0.9 from Chang & Wu, Example 4.2"
 n: 3
@@ -32,15 +35,15 @@ joints:
   motor_inertia: [J1, J2, J3]
   damping: [B1, B2, B3]
 links:
-  # M and G of the chain in tests/data/planar_3link_chain.yaml (rods along each frame's x, joints
-  # about z, gravity -y), expanded by SymPy from the rods' kinetic and potential energy;
-  # tests/test_robots.py checks them against the chain's derivation at random configurations.
-  # Written out, the engine's step compiles as fast as the paper's two-link arm's.
-  inertia:
-  - ["l1**2*m1/3 + l1**2*m2 + l1**2*m3 + l1*l2*m2*cos(q2) + 2*l1*l2*m3*cos(q2) + l1*l3*m3*cos(q2 + q3) + l2**2*m2/3 + l2**2*m3 + l2*l3*m3*cos(q3) + l3**2*m3/3", "l1*l2*m2*cos(q2)/2 + l1*l2*m3*cos(q2) + l1*l3*m3*cos(q2 + q3)/2 + l2**2*m2/3 + l2**2*m3 + l2*l3*m3*cos(q3) + l3**2*m3/3", "l3*m3*(3*l1*cos(q2 + q3) + 3*l2*cos(q3) + 2*l3)/6"]
-  - ["l1*l2*m2*cos(q2)/2 + l1*l2*m3*cos(q2) + l1*l3*m3*cos(q2 + q3)/2 + l2**2*m2/3 + l2**2*m3 + l2*l3*m3*cos(q3) + l3**2*m3/3", "l2**2*m2/3 + l2**2*m3 + l2*l3*m3*cos(q3) + l3**2*m3/3", "l3*m3*(3*l2*cos(q3) + 2*l3)/6"]
-  - ["l3*m3*(3*l1*cos(q2 + q3) + 3*l2*cos(q3) + 2*l3)/6", "l3*m3*(3*l2*cos(q3) + 2*l3)/6", "l3**2*m3/3"]
-  gravity:
-  - "g*(l1*m1*cos(q1) + m2*(2*l1*cos(q1) + l2*cos(q1 + q2)) + m3*(2*l1*cos(q1) + 2*l2*cos(q1 + q2) + l3*cos(q1 + q2 + q3)))/2"
-  - "g*(l2*m2*cos(q1 + q2) + m3*(2*l2*cos(q1 + q2) + l3*cos(q1 + q2 + q3)))/2"
-  - "g*l3*m3*cos(q1 + q2 + q3)/2"
+  chain:
+    gravity: [0.0, "-g", 0.0]
+    joints:
+    - origin: {xyz: [0.0, 0.0, 0.0], rpy: [0.0, 0.0, 0.0]}
+      axis: [0.0, 0.0, 1.0]
+      link: {mass: m1, com: ["l1/2", 0.0, 0.0], inertia: [0.0, "m1*l1**2/12", "m1*l1**2/12", 0.0, 0.0, 0.0]}
+    - origin: {xyz: [l1, 0.0, 0.0], rpy: [0.0, 0.0, 0.0]}
+      axis: [0.0, 0.0, 1.0]
+      link: {mass: m2, com: ["l2/2", 0.0, 0.0], inertia: [0.0, "m2*l2**2/12", "m2*l2**2/12", 0.0, 0.0, 0.0]}
+    - origin: {xyz: [l2, 0.0, 0.0], rpy: [0.0, 0.0, 0.0]}
+      axis: [0.0, 0.0, 1.0]
+      link: {mass: m3, com: ["l3/2", 0.0, 0.0], inertia: [0.0, "m3*l3**2/12", "m3*l3**2/12", 0.0, 0.0, 0.0]}
