@@ -119,5 +119,3 @@ workspace:
 - [-2.8973, 2.8973]
 - [-0.0175, 3.7525]
 - [-2.8973, 2.8973]
-# No delayed terms (H1 = H2 = 0), so every A6 bound function is zero.
-h_bounds: {B11: "0", B12: "0", B21: "0", B22: "0", B23: "0", B24: "0"}
