@@ -2,12 +2,22 @@
 computation): float64, one XLA CPU device per core (batches split over them), the compilation
 cache in .cache/jax."""
 
+import sys
+
+import absl.logging
 import pytest
 
 import fjtune
 from fjtune.runtime import release_programs_if_crowded
 
 fjtune.configure()
+
+# absl (imported by optax through chex) makes a handler at import on the sys.stderr of that
+# moment, here pytest's capture file; an in-process Hydra run reconfigures logging, which closes
+# every handler, and absl's close() closes its stream unless it is the current sys.stderr: under
+# capsys it is not, and the worker's capture died (857 errors from one test on). Point it at the
+# real stderr, which absl never closes.
+absl.logging.get_absl_handler().python_handler.setStream(sys.__stderr__)
 
 
 @pytest.fixture(autouse=True)
