@@ -127,3 +127,70 @@ def test_the_box_check_samples_large_workspaces(tmp_path, monkeypatch):
     grid = check_valid(problem.robot, problem.params, cfg.montecarlo)
     assert grid["q"]["method"] == "grid"
     assert checked["min_eig_M"] == pytest.approx(grid["min_eig_M"], rel=1e-6)
+
+
+@pytest.mark.parametrize("n", [3, 4, 7])
+def test_jacobi_eigenvalues_match_lapack_on_random_diagonal_and_repeated_matrices(n):
+    """The bounds' LAPACK-free eigenvalues (n >= 3) against numpy's eigvalsh."""
+    import jax
+
+    from fjtune.theory.bounds import jacobi_eigvalsh, sym_eig_range
+
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, n))
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    cases = [A + A.T, np.diag(rng.normal(size=n)), 2.0 * np.eye(n), Q @ np.diag([1.0] * (n - 1) + [5.0]) @ Q.T]
+    cases += [1e6 * (A @ A.T) + np.eye(n)]  # SPD and badly conditioned, like M of a long arm
+    eig = jax.jit(jacobi_eigvalsh)
+    for S in cases:
+        ref = np.linalg.eigvalsh(S)
+        got = np.sort(np.asarray(eig(S)))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+        lo, hi = jax.jit(sym_eig_range)(S)
+        np.testing.assert_allclose([lo, hi], ref[[0, -1]], rtol=0, atol=1e-13 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("horizon", [None, 5.0])
+def test_sups_over_q_on_every_kth_time_point_bound_the_full_grid_within_their_time_margin(monkeypatch, horizon):
+    """The two-link arm's sups over q taken on every 8th time point (LINK_EVALUATIONS lowered)
+    against the same sups on every point: never above the full grid's largest (they are values
+    of it), and at each point at most the stated time margin below (lambda_m's inf: above); over
+    a period the grid wraps, over a horizon of 5 s the last point is taken as well."""
+    from fjtune.theory import bounds as tb
+
+    pr = problem_from(compose(["+experiment=two_link"], verb="check")[0])
+    args = (pr.robot, pr.params, np.asarray(pr.params.plant.tau))
+    kw = dict(time_points=512, q_points=9, horizon=horizon)
+    full = tb.compute_bounds(*args, **kw)
+    monkeypatch.setattr(tb, "LINK_EVALUATIONS", 512 * 9**2 // 8)
+    coarse = tb.compute_bounds(*args, **kw)
+    assert full.link_stride == 1 and coarse.link_stride == 8
+    assert np.all(np.asarray(full.t_margin) == 0)
+    for name, i in (("lam_M", 1), ("dM", 3), ("gam", 4), ("dgam", 5), ("dG", 6)):
+        f, c, m = np.asarray(getattr(full, name)), np.asarray(getattr(coarse, name)), float(coarse.t_margin[i])
+        assert c.max() <= f.max() + 1e-12 and 0 < m, name
+        assert np.all(f <= c + m + 1e-12), name
+        assert np.abs(c - f).max() > 0, name  # the stride is felt: a wrong envelope would show
+    lam_m_full, lam_m = float(full.plant["lambda_m"]), float(coarse.plant["lambda_m"])
+    assert lam_m_full - float(coarse.t_margin[0]) - 1e-12 <= lam_m and lam_m >= lam_m_full - 1e-12
+    methods = tb.bound_methods(pr.robot, coarse, 9)
+    assert methods["over_time"]["link_time_points"] == (64 if horizon is None else 65)
+    assert "every 8th point" in methods["note"]
+
+
+def test_check_on_the_three_link_arm_finishes_with_its_bounds_and_no_theorem(tmp_path):
+    """n = 3 once hung in XLA:CPU's batched eigvalsh: check now answers, at a small grid."""
+    import json
+    import subprocess
+    import sys
+
+    cmd = ["check", "+experiment=planar_3link", "check.q_grid=5", "check.time_grid=256", f"hydra.run.dir={tmp_path}"]
+    run = subprocess.run([sys.executable, "-m", "fjtune", *cmd], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rep = json.loads((tmp_path / "check.json").read_text())
+    assert rep["theorem31"] == NOT_EVALUABLE
+    # M[0, 0] of the stretched-out arm, by hand: sum of m_i (l_i^2 / 12 + d_i^2), d_i the distance
+    # of rod i's centre from joint 1, masses at their least (nominal - amp); lambda_M is at least it
+    d, L = np.array([0.5, 1.5, 2.4]), np.array([1.0, 1.0, 0.8])
+    m = np.array([6.0, 4.0, 3.0]) - 0.1
+    assert rep["bounds"]["lambda_M"] >= float(np.sum(m * (L**2 / 12 + d**2))) - 1e-9

@@ -118,8 +118,36 @@ def sym_eig_range(S: Float[Array, "n n"]) -> tuple[Scalar, Scalar]:
         mid, half = 0.5 * (S[0, 0] + S[1, 1]), 0.5 * (S[0, 0] - S[1, 1])
         rad = jnp.sqrt(half**2 + S[0, 1] ** 2)
         return mid - rad, mid + rad
-    w = jnp.linalg.eigvalsh(S)
-    return w[0], w[-1]
+    w = jacobi_eigvalsh(S)
+    return w.min(), w.max()
+
+
+def jacobi_eigvalsh(S: Float[Array, "n n"], sweeps: int | None = None) -> Float[Array, " n"]:
+    """Eigenvalues of a symmetric matrix by cyclic Jacobi rotations (unordered).
+
+    Written out rather than ``jnp.linalg.eigvalsh`` because XLA:CPU's LAPACK call, batched
+    inside the sups' ``lax.map``, never finished for n >= 3; Jacobi converges quadratically, so
+    a few sweeps reach rounding for the small matrices here (6 for n <= 3, 10 beyond)."""
+    n = S.shape[0]
+    tiny = jnp.finfo(S.dtype).tiny
+    eye = jnp.eye(n, dtype=S.dtype)
+
+    def sweep(_, A):
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq, app, aqq = A[p, q], A[p, p], A[q, q]
+                small = jnp.abs(apq) <= tiny
+                cot2 = (aqq - app) / (2.0 * jnp.where(small, 1.0, apq))
+                t = jnp.sign(cot2) / (jnp.abs(cot2) + jnp.sqrt(cot2 * cot2 + 1.0))
+                t = jnp.where(small, 0.0, jnp.where(cot2 == 0, 1.0, t))
+                c = 1.0 / jnp.sqrt(t * t + 1.0)
+                s = t * c
+                R = eye.at[p, p].set(c).at[q, q].set(c).at[p, q].set(s).at[q, p].set(-s)
+                A = R.T @ A @ R
+        return A
+
+    A = jax.lax.fori_loop(0, sweeps or (6 if n <= 3 else 10), sweep, 0.5 * (S + S.T))
+    return jnp.diagonal(A)
 
 
 def spectral_norm(A: Float[Array, "n n"]) -> Scalar:
@@ -224,7 +252,10 @@ class Bounds:
     dB_J: Float[Array, "T n"]  # dB / J
     dK_J: Float[Array, "T n"]  # dK / J
     q_margin: Float[Array, "7"]  # Lipschitz margins of the LINK_NAMES sups over a q grid (zeros: sampled)
+    t_margin: Float[Array, "7"]  # the same over time where they were taken on every k-th time point (zeros: all)
     hb: HBounds | None = dataclasses.field(metadata=dict(static=True))  # None: the spec gives no h_bounds
+    link_stride: int = dataclasses.field(default=1, metadata=dict(static=True))  # t_margin's k
+    link_periodic: bool = dataclasses.field(default=True, metadata=dict(static=True))  # the grid wraps
 
     def named(self) -> dict[str, float]:
         """Plant and reference bounds by the spec's names."""
@@ -267,6 +298,16 @@ def _link_values(plant: Plant, theta, theta_dot, q: Float[Array, " n"]) -> Float
             spectral_norm(jax.jacfwd(plant.gravity)(q, theta)),
         ]
     )
+
+
+# Evaluations of the q-dependent quantities (time points x q points) one check may spend: the
+# paper's two-link arm (4096 x 17^2) fits; a 3-link grid (17^3) takes every 10th time point.
+LINK_EVALUATIONS = 2**21
+
+
+def link_time_stride(time_points: int, q_points: int) -> int:
+    """Take the LINK_NAMES sups on every k-th time point so that they cost at most LINK_EVALUATIONS."""
+    return max(1, math.ceil(time_points * q_points / LINK_EVALUATIONS))
 
 
 def _link_sups(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"], grid_shape) -> Float[Array, "14"]:
@@ -357,6 +398,8 @@ def compute_bounds(
         robot.plant,
         hb,
         shape if where.method == "grid" else None,
+        link_time_stride(len(ts), len(qs)),
+        horizon is None,  # the window is one common period: the time grid wraps
         params,
         jnp.asarray(tau_bar, float),
         ts,
@@ -364,8 +407,32 @@ def compute_bounds(
     )
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _compute_bounds(plant: Plant, hb: HBounds | None, grid_shape, params: SimParams, tau_bar, ts, qs) -> Bounds:
+def link_time_points(T: int, stride: int, periodic: bool) -> np.ndarray:
+    """The time points the LINK_NAMES sups are taken on: every ``stride``-th, and the last one
+    when the window is not a period (so that no point lies beyond them)."""
+    idx = np.arange(0, T, stride)
+    return idx if periodic or idx[-1] == T - 1 else np.append(idx, T - 1)
+
+
+def _on_every_point(coarse: Float[Array, "Tc k"], idx: np.ndarray, T: int, periodic: bool):
+    """LINK_NAMES sups taken on the time points ``idx``, onto all ``T``: each point gets the larger
+    of the two taken points around it (the inf of lambda_m the smaller; over one period the last
+    interval wraps to the first point), and each sup's time margin is half its largest change
+    between taken neighbours. Returns (values (T, k), margins (k,))."""
+    if len(idx) == T:
+        return coarse, jnp.zeros(coarse.shape[-1], coarse.dtype)
+    left = np.searchsorted(idx, np.arange(T), side="right") - 1
+    right = (left + 1) % len(idx) if periodic else np.minimum(left + 1, len(idx) - 1)
+    lo, hi = coarse[left], coarse[right]
+    fine = jnp.concatenate([jnp.minimum(lo, hi)[:, :1], jnp.maximum(lo, hi)[:, 1:]], axis=-1)
+    ring = jnp.concatenate([coarse, coarse[:1]]) if periodic else coarse
+    return fine, 0.5 * jnp.abs(jnp.diff(ring, axis=0)).max(0)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
+def _compute_bounds(
+    plant: Plant, hb: HBounds | None, grid_shape, stride: int, periodic: bool, params: SimParams, tau_bar, ts, qs
+) -> Bounds:
     p, ref = params.plant, params.ref
     n = plant.n
     th0 = p.theta0
@@ -382,7 +449,14 @@ def _compute_bounds(plant: Plant, hb: HBounds | None, grid_shape, params: SimPar
     K0i = lambda v: v / K0
     vnorm = lambda v: jnp.linalg.norm(v, axis=-1)
 
-    link = jax.lax.map(lambda a: _link_sups(plant, *a, qs, grid_shape), (theta, theta_dot), batch_size=256)  # type: ignore[call-arg]  # a: (theta, theta_dot)
+    idx = link_time_points(ts.shape[0], stride, periodic)
+    link = jax.lax.map(
+        lambda a: _link_sups(plant, *a, qs, grid_shape),  # type: ignore[call-arg]  # a: (theta, theta_dot)
+        (theta[idx], theta_dot[idx]),
+        batch_size=max(1, 2**16 // qs.shape[0]),
+    )
+    link_values, t_margin = _on_every_point(link[:, :7], idx, ts.shape[0], periodic)
+    link = jnp.concatenate([link_values, jnp.broadcast_to(link[:, 7:].max(0), link_values.shape)], axis=-1)
     # -dFd - dK qr + dK K0^-1 F0 = -(F(theta_t) - F(theta0)) + dK K0^-1 F0, F incl. K qr (eq. 10)
     eps1_t = -(F_pert - rs.F0) + dK * K0i(rs.F0)
     # Delta F4 at zero errors (28): xh4 = K0^-1 F0', x1 = qr, x3 = K0^-1 F0
@@ -454,7 +528,10 @@ def _compute_bounds(plant: Plant, hb: HBounds | None, grid_shape, params: SimPar
         dB_J=dB / J,
         dK_J=dK / J,
         q_margin=link[:, 7:].max(0),
+        t_margin=t_margin,
         hb=hb,
+        link_stride=stride,
+        link_periodic=periodic,
     )
 
 
@@ -535,9 +612,18 @@ def bound_methods(robot: Robot, b: Bounds, q_points: int) -> dict:
         for name in LINK_NAMES
     }
     status = "proven" if grid else "estimated"
+    T = b.qr_sq.shape[0]
+    stride = b.link_stride
+    t_margins = dict(zip(LINK_NAMES, (float(m) for m in np.asarray(b.t_margin))))
+    over_time = {
+        "time_points": T,
+        "link_time_points": len(link_time_points(T, stride, b.link_periodic)),
+        "link_time_margin": t_margins if stride > 1 else None,
+    }
     return {
         "q": where.record(),
         "over_q": over_q,
+        "over_time": over_time,
         "proven": [*(LINK_NAMES if grid else ()), *Q_FREE_NAMES, *(B_NAMES if b.hb is not None else ())],
         "estimated": [] if grid else list(LINK_NAMES),
         "note": (
@@ -550,7 +636,13 @@ def bound_methods(robot: Robot, b: Bounds, q_points: int) -> dict:
             )
             + "; K, J, B and the feedforward terms do not depend on q; A6 (B11..B24): "
             + ("the spec's h_bounds expressions" if b.hb is not None else NOT_EVALUABLE)
-            + "; every sup over time is over the time grid"
+            + (
+                "; every sup over time is over the time grid"
+                if stride == 1
+                else f"; the sups over q on every {stride}th point of the time grid (LINK_EVALUATIONS), each true "
+                "sup over time at most its link_time_margin (half the largest change between those points) "
+                "beyond it; the others over the whole time grid"
+            )
         ),
     }
 
