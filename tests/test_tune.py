@@ -29,6 +29,11 @@ from helpers import loop_copies, step_arithmetic
 SHORT = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false"]
 TRAIN = 4
 
+# jax.jacfwd of the forward run, the reference the tuner's sensitivities replaced: its own
+# programs compile for about a minute per process, so its cases run with -m slow, not in CI
+# (the sensitivities, which the tuner uses, keep every case here).
+JACFWD = pytest.param("jacfwd", marks=pytest.mark.slow)
+
 
 def setup(overrides=()):
     c = fjtune.config.load_config("two_link", *SHORT[1:], *overrides)  # SHORT[0] is +experiment=two_link
@@ -69,7 +74,7 @@ def measure_fd():
     return make, theta, forward(theta), fd
 
 
-@pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
+@pytest.mark.parametrize("gradient", ["sensitivity", JACFWD])
 def test_gradients_match_central_differences(gradient, measure_fd):
     make, theta, s0, fd = measure_fd
     s = make(gradient)(theta)
@@ -113,7 +118,7 @@ def test_the_sensitivities_chunks_are_at_most_a_tile_per_device_and_give_the_sam
         assert np.all(np.abs(d - ref) <= 1e-12 * np.max(np.abs(ref), axis=0)), name
 
 
-@pytest.mark.parametrize("gradient", ["sensitivity", "jacfwd"])
+@pytest.mark.parametrize("gradient", ["sensitivity", JACFWD])
 def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     """Only theta changes from one evaluation to the next: no trace and no compile per call (a
     fresh closure as a static argument had made each evaluation trace, lower and fetch its
@@ -157,7 +162,7 @@ def _lowered(program: str):
     return sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free)
 
 
-@pytest.mark.parametrize("program", ["forward", "sensitivity", "jacfwd"])
+@pytest.mark.parametrize("program", ["forward", "sensitivity", JACFWD])
 def test_no_compiled_step_copies_the_delay_buffer(program):
     """The delay buffer (buffer_len x 6n x B, and its tangents) is written in place in every
     step of every launch: the forward run, the sensitivities and jax.jacfwd of the forward run.
@@ -174,7 +179,7 @@ def test_no_compiled_step_copies_the_delay_buffer(program):
     assert not loop_copies(hlo, shape)
 
 
-@pytest.mark.parametrize("program", ["forward", "sensitivity", "jacfwd"])
+@pytest.mark.parametrize("program", ["forward", "sensitivity", JACFWD])
 def test_no_launch_split_over_devices_waits_on_another_device(program):
     """Members never interact, so a launch split over the devices needs no collective. With
     shared delays the windows' offset was member 0's, which the other device had to be sent: an
