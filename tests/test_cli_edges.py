@@ -133,3 +133,46 @@ def test_a_long_compile_is_announced_once(capsys, monkeypatch):
         assert capsys.readouterr().err == ""
     finally:
         jax.config.update("jax_enable_compilation_cache", before)
+
+
+def test_notices_of_threads_compiling_at_once_keep_a_line_each(capsys):
+    """The report's parts compile in threads: two notices open at once must not run into each
+    other's line; each program's time is said on a line that names it."""
+    import threading
+
+    import jax
+    import jax.numpy as jnp
+
+    from fjtune.sim.compiler import compiling_notice
+
+    def program(k):
+        def chain(x):
+            for i in range(80):
+                x = jnp.sin(x) * (1 + i * 1e-4) + jnp.cos(x) * k
+            return x
+
+        return jax.jit(chain)
+
+    started = threading.Barrier(2)
+    before = jax.config.jax_enable_compilation_cache
+
+    def work(k):
+        started.wait()
+        with compiling_notice(f"program {k}", after=0.0):
+            program(k)(jnp.zeros(1000 + k)).block_until_ready()
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        threads = [threading.Thread(target=work, args=(k,)) for k in (1, 2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", before)
+    lines = capsys.readouterr().err.splitlines()
+    timed = r"\d+\.\d s \(the first run of this shape; cached for next time\)"
+    for k in (1, 2):
+        mine = [line for line in lines if f"program {k}" in line]
+        assert any(re.fullmatch(rf"fjtune: compiling program {k}( \.\.\. |: ){timed}", line) for line in mine), lines
+    assert all(line.startswith("fjtune: compiling program ") and line.count("compiling") == 1 for line in lines), lines

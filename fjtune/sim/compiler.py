@@ -79,6 +79,18 @@ def _on_event(event: str, **_: str | int) -> None:
 monitoring.register_event_duration_secs_listener(_on_duration)
 monitoring.register_event_listener(_on_event)
 
+# Notices of several threads (the report's parts) must not run into each other's line: the one
+# whose "..." ends stderr's current line, if any; a notice that starts or ends meanwhile ends
+# that line first, and the interrupted one then says its time on a line of its own.
+_line_lock = threading.Lock()
+_dangling: list[list[bool]] = []  # [the open notice's "interrupted" flag] or []
+
+
+def _end_dangling_line() -> None:
+    if _dangling:
+        print(file=sys.stderr, flush=True)
+        _dangling.pop()[0] = True
+
 
 @contextlib.contextmanager
 def compiling_notice(what: str, after: float | None = None):
@@ -88,6 +100,7 @@ def compiling_notice(what: str, after: float | None = None):
     the program. Nothing is printed for a call that compiled nothing or compiled quickly."""
     after = NOTICE_AFTER_S if after is None else after
     me, done, lock, shown = threading.get_ident(), threading.Event(), threading.Lock(), []
+    interrupted = [False]
     before, t0 = Counter(_seen[me]), time.perf_counter()
 
     def watch() -> None:
@@ -98,9 +111,11 @@ def compiling_notice(what: str, after: float | None = None):
                 and seen[_TRACED] > before[_TRACED]
                 and seen[_COMPILED] == before[_COMPILED]
             ):
-                with lock:
+                with lock, _line_lock:
                     if not done.is_set():
+                        _end_dangling_line()
                         print(f"fjtune: compiling {what} ...", end="", file=sys.stderr, flush=True)
+                        _dangling.append(interrupted)
                         shown.append(True)
                 return
 
@@ -117,7 +132,14 @@ def compiling_notice(what: str, after: float | None = None):
                 if _seen[me][_CACHE_HITS] > before[_CACHE_HITS]
                 else "the first run of this shape; cached for next time"
             )
-            print(f" {time.perf_counter() - t0:.1f} s ({how})", file=sys.stderr, flush=True)
+            took = f"{time.perf_counter() - t0:.1f} s ({how})"
+            with _line_lock:
+                if _dangling and _dangling[0] is interrupted:  # its own line is still open
+                    _dangling.pop()
+                    print(f" {took}", file=sys.stderr, flush=True)
+                else:
+                    _end_dangling_line()
+                    print(f"fjtune: compiling {what}: {took}", file=sys.stderr, flush=True)
 
 
 class Announced:
