@@ -135,6 +135,41 @@ def test_results_dir_env(monkeypatch, tmp_path):
     assert report.results_dir() == report.RESULTS_DIR
 
 
+def test_a_shipped_robots_section_states_its_failure_interval_and_its_linearisation(tmp_path):
+    """The report's section of a robot beyond the paper's (the Quanser bench), tiny: its figures
+    exist, the histogram's failure interval is the Clopper-Pearson one of its counts (scipy's beta
+    quantiles here), and the spectral abscissa stated for its gains is that of the factor 1 of the
+    gain scale (two linearisations in one batch) and negative, as its experiment records."""
+    from scipy import stats
+
+    sizes = report.Sizes(robot_scale=(0.5, 2.0, 3), robot_scale_seeds=2, robot_seeds=8, chunk=8)
+    facts = report.build_report(
+        tmp_path,
+        sizes,
+        cases=("single_link",),
+        examples=(),
+        robots=("quanser_flexible_joint",),
+        overrides=("sim.t_end=0.5", FAST_THEORY),
+    )
+    r = facts["robots"]["quanser_flexible_joint"]
+    mc, sc, lin = r["montecarlo"], r["scale"], r["linearisation"]
+    assert mc["samples"] == 8 and len(sc["x"]) == 3 and list(sc["count"]) == [2, 2, 2]
+    k, n, a = mc["failed"], mc["samples"] - mc["unresolved"], 1 - mc["confidence"]
+    lo = 0.0 if k == 0 else stats.beta.ppf(a / 2, k, n - k + 1)
+    hi = 1.0 if k == n else stats.beta.ppf(1 - a / 2, k + 1, n - k)
+    assert (mc["failure_lo"], mc["failure_hi"]) == pytest.approx((lo, hi), rel=1e-9, abs=1e-12)
+    one = int(np.argmin(np.abs(np.asarray(sc["x"]) - 1.0)))
+    assert sc["x"][one] == pytest.approx(1.0, rel=1e-12)
+    assert lin["spectral_abscissa"] == pytest.approx(float(sc["abscissa"][one]), rel=1e-9) and lin["locally_stable"]
+    assert r["theorem31"] == "not evaluable: the spec gives no h_bounds"
+    text = (tmp_path / "README.md").read_text()
+    assert "### quanser_flexible_joint (1 joint)" in text and "Not in this report: **panda**" in text
+    links = [x for x in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text) if "robot_" in x]
+    assert len(links) == 3 and all((tmp_path / x).is_file() for x in links)
+    header = (tmp_path / "tables" / "robot_quanser_flexible_joint_scale.csv").read_text().splitlines()[0]
+    assert "spectral_abscissa" in header.split(",")
+
+
 def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tmp_path):
     """A tiny report, its parts one after another and then side by side (threads): every table,
     figure and stated number the same to the byte."""
@@ -156,7 +191,7 @@ def test_tiny_report_readme_links_exist_and_parts_side_by_side_change_no_byte(tm
         margin_confidence=0.5,
         margin_batch=2,
     )
-    kw = dict(cases=("single_link",), examples=("single_link",), overrides=("sim.t_end=0.2", FAST_THEORY))
+    kw = dict(cases=("single_link",), examples=("single_link",), robots=(), overrides=("sim.t_end=0.2", FAST_THEORY))
     one, side = tmp_path / "one", tmp_path / "side"
     facts = report.build_report(one, sizes, parts_at_once=1, **kw)
     text = (one / "README.md").read_text()

@@ -46,6 +46,7 @@ from ..theory.certificate import constants_of, mode_point
 from . import margin_figures, sweep_figures, theory_figures
 from .panels import paper_panels
 from .readme import readme
+from .robot_section import LEFT_OUT, ROBOTS, robot_report, robot_studies
 from .studies import Sizes, around, case_runs, sweep
 from .tune_figures import trade_off_front
 
@@ -443,10 +444,11 @@ def build_report(
     examples: tuple[str, ...] = EXAMPLES,
     overrides: tuple[str, ...] = (),
     *,
+    robots: tuple[str, ...] = ROBOTS,
     parts_at_once: int | None = PARTS_AT_ONCE,
 ) -> dict:
     """Write the report under ``out``; ``overrides`` go to every composed config (tests: a short
-    t_end). ``parts_at_once``: how many computing parts run side by side (threads; None: all,
+    t_end). ``robots``: the shipped robots' experiments that get a section. ``parts_at_once``: how many computing parts run side by side (threads; None: all,
     :data:`PARTS_AT_ONCE`; 1: one after another); the numbers do not depend on it."""
     start = time.perf_counter()
     store = out / "runs" / "store"
@@ -460,6 +462,8 @@ def build_report(
     # part -> (function, arguments): queued in this order, the cases and then the heaviest
     # example (the last: two_link) first, its certified designs first
     work: dict[str, tuple] = {"the five cases": (case_runs, cases, overrides)}
+    for r in robots:
+        work[f"{r}: studies"] = (robot_studies, r, sizes, overrides, store, tally())
     for ex in reversed(examples):
         if sizes.certified:
             work[f"{ex}: certified designs"] = (certified_studies, ex, sizes, overrides, store, tally())
@@ -484,6 +488,11 @@ def build_report(
             facts["examples"][ex], timing[f"{ex}: theory columns, figures, tables"] = _timed(
                 example_report, ex, studies, figdir, tabdir
             )
+        facts["robots"] = {}
+        for r in robots:
+            studies, timing[f"{r}: studies"] = pending[f"{r}: studies"].result()
+            facts["robots"][r], timing[f"{r}: figures, table"] = _timed(robot_report, r, studies, figdir, tabdir, DPI)
+        facts["robots_left_out"] = {r: why for r, why in LEFT_OUT.items() if r not in robots}
     finally:  # after an error or an interrupt, parts not started never start (running ones finish)
         pool.shutdown(cancel_futures=True)
     facts["front"] = front_section(out, figdir)

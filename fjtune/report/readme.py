@@ -142,6 +142,7 @@ def readme(f: dict) -> str:
             f"finite although the theorem certifies nothing here.",
             "",
         ]
+    lines += _robots(f.get("robots", {}), f.get("robots_left_out", {}))
     lines += _front(f.get("front"))
     lines += _parts(f.get("parts"), f["seconds"], f.get("parts_at_once", 1))
     return "\n".join(lines)
@@ -290,3 +291,62 @@ def _front(fr: dict | None) -> list[str]:
             f"{len(rs)} of the limits on every held-out draw, best {_g(min(p['rms_error'] for p in rs))} rad"
         )
     return head + ["![two_link front](figures/two_link_front.png)", "", text + ".", ""]
+
+
+def _robots(robots: dict, left_out: dict) -> list[str]:
+    """The section per shipped robot (:mod:`fjtune.report.robot_section`)."""
+    if not robots and not left_out:
+        return []
+    lines = [
+        "## Robots beyond the paper's",
+        "",
+        "Each shipped robot at the gains its experiment records (found for it by `tune`: the paper's "
+        "gains do not stabilise them), from its spec in `conf/robot/`.",
+        "",
+    ]
+    for name, r in robots.items():
+        g = ", ".join(f"{k} {v:.4g}" for k, v in r["gains"].items())
+        sc, mc, lin = r["scale"], r["montecarlo"], r["linearisation"]
+        fails = ", ".join(f"{x:.3g}: {k}/{c}" for x, k, c in zip(sc["x"], sc["failures"], sc["count"]) if k)
+        stable = [float(x) for x, a in zip(sc["x"], sc["abscissa"]) if a < 0]
+        lines += [
+            f"### {name} ({r['n']} joint{'s' if r['n'] > 1 else ''})",
+            "",
+            f"{r['source']}. Gains: {g}.",
+            "",
+            f"![{name} panels](figures/robot_{name}_panels.png)",
+            "",
+            f"*{name}*: the paper's panels at these gains; status {r['status']}, ultimate bound "
+            f"{_g(r['ultimate_bound'])} rad.",
+            "",
+            f"![{name} histograms](figures/robot_{name}_histograms.png)",
+            "",
+            f"{mc['samples']} random plants at these gains: {mc['failed']} failed"
+            + (f", {mc['unresolved']} unresolved" if mc["unresolved"] else "")
+            + f"; failure probability {mc['failure_lo']:.2g} to {mc['failure_hi']:.2g} "
+            f"({mc['confidence']:.0%} Clopper-Pearson); ultimate bound median {_g(mc['ub_median'])} rad, "
+            f"p95 {_g(mc['ub_p95'])} rad.",
+            "",
+            f"![{name} scale](figures/robot_{name}_bound_vs_scale.png)",
+            "",
+            "Ultimate bound against a common factor on the six gains, the closed loop's spectral abscissa "
+            "(linearised at t = 0) in the middle: locally stable at factors "
+            + (", ".join(f"{x:.3g}" for x in stable) if stable else "none of those studied")
+            + "; median bound (factor: rad) "
+            + ", ".join(f"{x:.3g}: {_g(m)}" for x, m in zip(sc["x"], sc["median"]))
+            + f"; verified failures (factor: failed/total) {fails or 'none'}."
+            + (
+                " Where the linearisation is unstable the runs stay finite over the run but the error does not "
+                "settle to the small bound of the stable factors."
+                if 0 < len(stable) < len(sc["x"]) and not fails
+                else ""
+            ),
+            "",
+            f"Theorem 3.1 (`check`): {r['theorem31']}. Linearised at t = 0, its spectral abscissa is "
+            f"{lin['spectral_abscissa']:.3g} 1/s ({'locally stable' if lin['locally_stable'] else 'unstable'}); "
+            "the rightmost mode lives in " + ", ".join(f"{s} {w:.2f}" for s, w in lin["dominant_states"][:3]) + ".",
+            "",
+        ]
+    for name, why in left_out.items():
+        lines += [f"Not in this report: **{name}**: {why}.", ""]
+    return lines

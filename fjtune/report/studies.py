@@ -62,6 +62,11 @@ class Sizes:
     margin_batch: int = 4
     margin_rounds: int = 2
     margin_t_end: float | None = None
+    # The shipped robots' section (fjtune.report.robot_section): the gain factors (start, stop,
+    # points, log) and their draws, and the Monte-Carlo draws at the robot's gains.
+    robot_scale: tuple[float, float, int] = (0.25, 4.0, 5)
+    robot_scale_seeds: int = 8
+    robot_seeds: int = 64
     chunk: int = 128  # one chunk size (the smallest sweeps: their own): one compiled program per example and step
 
 

@@ -33,7 +33,14 @@ def _spans(x: Float[np.ndarray, " X"], mask: Bool[np.ndarray, " X"]) -> list[tup
 
 
 def bound_and_theory(
-    band: dict, theory: dict[str, dict], key: str, title: str = "", confidence: float = 0.95, level: float | None = 0.05
+    band: dict,
+    theory: dict[str, dict],
+    key: str,
+    title: str = "",
+    confidence: float = 0.95,
+    level: float | None = 0.05,
+    *,
+    abscissa: np.ndarray | None = None,
 ):
     """Measured ultimate bound against one axis beside the theorem's mu, on log axes.
 
@@ -44,6 +51,8 @@ def bound_and_theory(
     the certified range shaded. Middle: each mode's smallest ratio against the threshold 1.
     Bottom: the failure rate with its Clopper-Pearson interval at ``confidence``, unresolved
     samples in a marker of their own (:func:`fjtune.report.sweep_figures.failure_rate_panel`).
+    ``abscissa``: the closed loop's spectral abscissa at each ``x`` for the middle panel instead
+    (a robot on which the theorem cannot be evaluated, ``theory`` empty).
     """
     x = band["x"]
     fig, (ax, axr, axf) = plt.subplots(3, 1, figsize=(6.5, 7.5), sharex=True, height_ratios=(3, 2, 1.3))
@@ -113,16 +122,23 @@ def bound_and_theory(
     ax.set_ylabel("ultimate bound |e| [rad]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="lower left")
-    axr.axhline(1.0, color="k", lw=1, ls=":", label="certified iff >= 1")
-    axr.set_yscale("log")
-    axr.set_ylabel("theorem's smallest ratio")
+    if abscissa is not None:
+        axr.plot(x, abscissa, "o-", color="tab:purple", ms=4, label="linearised at t = 0")
+        axr.axhline(0.0, color="k", lw=1, ls=":", label="locally stable below 0")
+        axr.set_yscale("symlog", linthresh=1.0)
+        axr.set_ylabel("spectral abscissa [1/s]")
+    else:
+        axr.axhline(1.0, color="k", lw=1, ls=":", label="certified iff >= 1")
+        axr.set_yscale("log")
+        axr.set_ylabel("theorem's smallest ratio")
     axr.grid(alpha=0.3, which="both")
     axr.legend(fontsize=7)
     failure_rate_panel(axf, band, confidence, level)
     axf.set_xscale("log")
     axf.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axf.set_xlabel(key)
-    fig.suptitle(title + ("" if not none_certified else "\n(no certified gains in range)"), fontsize=10)
+    note = "\n(Theorem 3.1 not evaluable: no A6 functions)" if not theory else "\n(no certified gains in range)"
+    fig.suptitle(title + ("" if theory and not none_certified else note), fontsize=10)
     fig.tight_layout()
     return fig
 
