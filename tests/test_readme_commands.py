@@ -40,7 +40,15 @@ SMALL = {
         "tune.heldout_candidates=1",
         "tune.front_steps=1",
     ],
-    "margin": ["sim.t_end=0.5", "margin.batch=3", "margin.rounds=1", "margin.figures=false"],
+    "margin": [
+        "sim.t_end=0.5",
+        "margin.draws=6",
+        "sweep.failure_level=0.5",
+        "sweep.confidence=0.9",
+        "margin.batch=3",
+        "margin.rounds=1",
+        "margin.figures=false",
+    ],
     "worst": ["sim.t_end=0.5", "worst.budget=8", "worst.first_batch=4", "worst.starts=1", "worst.directions=1"],
 }
 # Runs of minutes whatever the overrides: the curated report, and a trade-off front (several
