@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from helpers import run_cli
+from helpers import assert_refused, run_cli
 
 BAD = [
     ("gains.k1=-1", "gains.k1"),
@@ -39,12 +39,20 @@ BAD = [
 
 
 @pytest.mark.parametrize("override,key", BAD)
-def test_bad_input_one_line_exit_2_nothing_written(tmp_path, override, key):
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, override, key):
+    """In-process (the command line's own main: an exception other than its exit would fail
+    the test, as a traceback would); the next test runs one of them in a fresh process."""
+    assert_refused(
+        ["simulate", "+experiment=two_link", override, f"hydra.run.dir={tmp_path / 'run'}"], key, tmp_path, capsys
+    )
+
+
+def test_bad_input_in_a_fresh_process_is_one_line_exit_2_nothing_written(tmp_path):
     out = tmp_path / "run"
-    r = run_cli("simulate", "+experiment=two_link", override, f"hydra.run.dir={out}")
+    r = run_cli("simulate", "+experiment=two_link", "gains.k1=-1", f"hydra.run.dir={out}")
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1 and "gains.k1" in lines[0] and "Traceback" not in r.stderr, r.stderr
     assert not out.exists()
 
 
