@@ -11,6 +11,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import fjtune
 from fjtune import Status
@@ -226,11 +227,13 @@ def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_dev
         np.testing.assert_array_equal(side[k], split[k], err_msg=k)
 
 
+@pytest.mark.slow
 def test_a_member_alone_has_the_numbers_it_has_among_forty():
     """The paper's two_link case alone (a small group: 16 members whole on one device) against
     the same member in a batch of 40 (split over the devices), trajectories saved as the report
     saves them. Run as 2 members per device (the placement before small groups ran whole), its
-    RMS error and torque came out 1 ulp away from the batch's."""
+    RMS error and torque came out 1 ulp away from the batch's. With -m slow (45 s, two programs
+    with trajectories over 20 s): the next test asks the same of Monte-Carlo draws in CI."""
     cfg = fjtune.config.load_config("two_link")
     p = fjtune.config.problem_from(cfg)
     run = lambda b: simulate(p.robot, b, controller=p.controller, settings=p.settings, trajectories=True).metrics

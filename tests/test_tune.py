@@ -162,7 +162,12 @@ def _lowered(program: str):
     return sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free)
 
 
-@pytest.mark.parametrize("program", ["forward", "sensitivity", JACFWD])
+# The sensitivities' program is the suite's costliest compile (32 s cold): its buffer check, a
+# guard of throughput rather than of any number, runs with -m slow; the forward run's stays in CI.
+SENSITIVITY_HLO = pytest.param("sensitivity", marks=pytest.mark.slow)
+
+
+@pytest.mark.parametrize("program", ["forward", SENSITIVITY_HLO, JACFWD])
 def test_no_compiled_step_copies_the_delay_buffer(program):
     """The delay buffer (buffer_len x 6n x B, and its tangents) is written in place in every
     step of every launch: the forward run, the sensitivities and jax.jacfwd of the forward run.
