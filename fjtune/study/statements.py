@@ -44,6 +44,7 @@ from .confidence import (
     _level,
     clopper_pearson,
     decide,
+    failure_upper_bound,
     quantile_upper_bound,
     quantile_upper_rank,
     samples_needed,
@@ -78,6 +79,20 @@ def point_decisions(
     below = decide(k + u, m, level, confidence, looks) == Decision.BELOW
     above = decide(k, m, level, confidence, looks) == Decision.ABOVE
     return np.where(below, Decision.BELOW, np.where(above, Decision.ABOVE, Decision.UNDECIDED)).astype(np.int8)
+
+
+def counts_decision(failed: int, unresolved: int, draws: int, level: float, confidence: float) -> dict[str, Any]:
+    """One point's counts decided as a record states them: :func:`point_decisions`' decision
+    (``decision``, and ``met`` when decided below ``level``) and the failure probability's upper
+    bound at ``confidence`` with every unresolved draw counted as a failure (``failure_hi``)."""
+    decision = Decision(int(point_decisions(failed, unresolved, draws, level, confidence)))
+    return {
+        "failure_hi": float(failure_upper_bound(failed + unresolved, draws, confidence)),
+        "failure_level": level,
+        "confidence": confidence,
+        "decision": decision.label,
+        "met": decision == Decision.BELOW,
+    }
 
 
 def statements(metrics: dict, confidence: float, level: float, looks: int = 1) -> dict:

@@ -26,9 +26,9 @@ from ..errors import FjtuneError
 from ..io import save_figure, write_json, write_npz, write_text
 from ..report.tune_figures import closed_loops, cost_history, trade_off_front
 from ..sim.params import GAIN_NAMES
-from ..study.confidence import Decision, failure_upper_bound
+from ..study.confidence import failure_upper_bound
 from ..study.margin import draws_to_decide
-from ..study.statements import point_decisions
+from ..study.statements import counts_decision
 from ..study.tables import csv_text
 from ..tune import TrainingObjective, gains_text, tune
 from ..tune.adversary import adversary_from, worst_cases
@@ -152,7 +152,7 @@ def validate_delay_margin(c: Config) -> None:
 def delay_check(cfg: Config, problem, held, labels: dict, factor: float, step) -> dict[str, dict]:
     """{label: the delay margin's held-out check}: the verdicts' counts with both delays times
     ``factor`` and whether the failure probability there is decided below sweep.failure_level at
-    sweep.confidence, every unresolved draw counted as a failure (:func:`point_decisions`)."""
+    sweep.confidence, every unresolved draw counted as a failure (:func:`counts_decision`)."""
     counts = delay_runs(
         problem.robot,
         problem.controller,
@@ -165,18 +165,10 @@ def delay_check(cfg: Config, problem, held, labels: dict, factor: float, step) -
         progress=cfg.sim.progress,
     )
     level, confidence = cfg.sweep.failure_level, cfg.sweep.confidence
-    out = {}
-    for label, n in counts.items():
-        decision = Decision(int(point_decisions(n["failed"], n["unresolved"], n["draws"], level, confidence)))
-        out[label] = {
-            **n,
-            "failure_hi": float(failure_upper_bound(n["failed"] + n["unresolved"], n["draws"], confidence)),
-            "failure_level": level,
-            "confidence": confidence,
-            "decision": decision.label,
-            "met": decision == Decision.BELOW,
-        }
-    return out
+    return {
+        label: {**n, **counts_decision(n["failed"], n["unresolved"], n["draws"], level, confidence)}
+        for label, n in counts.items()
+    }
 
 
 def counts_text(d: dict) -> str:
