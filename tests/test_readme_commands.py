@@ -45,7 +45,9 @@ SMALL = {
         "margin.draws=6",
         "sweep.failure_level=0.5",
         "sweep.confidence=0.9",
-        "margin.batch=3",
+        "margin.batch=2",
+        "margin.stop=1.5",  # factors 1 and 1.5: one step for both (softer joints, a larger stable step)
+        "margin.max_factor=1.5",
         "margin.rounds=1",
         "margin.figures=false",
     ],

@@ -162,8 +162,9 @@ def _lowered(program: str):
     return sensitivity._by_jacfwd.lower(stepper, params, rows, idx, theta, True, free)
 
 
-# The sensitivities' program is the suite's costliest compile (32 s cold): its buffer check, a
-# guard of throughput rather than of any number, runs with -m slow; the forward run's stays in CI.
+# The sensitivities' program split over the devices is the suite's costliest compile (32 s cold):
+# its two HLO checks (no buffer copies, no collectives), guards of throughput rather than of any
+# number, run with -m slow; the forward run's stay in CI.
 SENSITIVITY_HLO = pytest.param("sensitivity", marks=pytest.mark.slow)
 
 
@@ -184,7 +185,7 @@ def test_no_compiled_step_copies_the_delay_buffer(program):
     assert not loop_copies(hlo, shape)
 
 
-@pytest.mark.parametrize("program", ["forward", "sensitivity", JACFWD])
+@pytest.mark.parametrize("program", ["forward", SENSITIVITY_HLO, JACFWD])
 def test_no_launch_split_over_devices_waits_on_another_device(program):
     """Members never interact, so a launch split over the devices needs no collective. With
     shared delays the windows' offset was member 0's, which the other device had to be sent: an
