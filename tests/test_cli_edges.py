@@ -147,7 +147,7 @@ def test_notices_of_threads_compiling_at_once_keep_a_line_each(capsys):
 
     def program(k):
         def chain(x):
-            for i in range(80):
+            for i in range(160):
                 x = jnp.sin(x) * (1 + i * 1e-4) + jnp.cos(x) * k
             return x
 
@@ -155,11 +155,14 @@ def test_notices_of_threads_compiling_at_once_keep_a_line_each(capsys):
 
     started = threading.Barrier(2)
     before = jax.config.jax_enable_compilation_cache
+    # the inputs made before: their own small program, compiled inside a notice, would count as
+    # that notice's compile and leave the long one unannounced
+    inputs = {k: jnp.zeros(1000 + k).block_until_ready() for k in (1, 2)}
 
     def work(k):
         started.wait()
         with compiling_notice(f"program {k}", after=0.0):
-            program(k)(jnp.zeros(1000 + k)).block_until_ready()
+            program(k)(inputs[k]).block_until_ready()
 
     jax.config.update("jax_enable_compilation_cache", False)
     try:
