@@ -12,12 +12,11 @@ from typing import Any
 
 import numpy as np
 
-from ..config import load, load_config, problem_from
+from ..config import gains_of, load_config, problem_from
 from ..io import save_figure, write_text
-from ..sim.params import GAIN_NAMES, stack
+from ..sim.params import GAIN_NAMES, with_each_gains
 from ..sim.status import Status
 from ..study.tables import bands, csv_text, point_rows
-from ..theory import theory_unavailable
 from ..theory.certificate import certificate
 from ..theory.linear import linearise
 from . import sweep_figures, theory_figures
@@ -42,8 +41,8 @@ def robot_studies(name: str, sizes: Sizes, overrides: tuple[str, ...], store: Pa
     factors = np.geomspace(lo, hi, points)
     cfg = load_config(name, *overrides)
     problem = problem_from(cfg)
-    at = [load(name, *overrides, f"gains.scale={float(s)!r}") for s in factors]
-    members = stack([*(p.params for p in at), problem.params])  # the factors, then its own gains
+    raw = np.array([float(getattr(cfg.gains, g)) for g in GAIN_NAMES])  # what gains.scale multiplies
+    members = with_each_gains(problem.batch(1), [*(raw * float(s) for s in factors), gains_of(cfg)])
     lin = linearise(problem.robot, members, controller=problem.controller, settings=problem.settings)
     check = certificate(cfg)
     check["linearisation"] = lin.member(points)  # as check.json has it
@@ -137,6 +136,5 @@ def robot_report(name: str, studies: dict, figdir: Path, tabdir: Path, dpi: int)
         "theorem31": check["theorem31"]
         if check.get("certified") is None
         else ("certified" if check["certified"] else "not certified"),
-        "unavailable": theory_unavailable(problem_from(cfg).robot),
         "linearisation": check["linearisation"],
     }

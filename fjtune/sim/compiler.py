@@ -79,17 +79,17 @@ def _on_event(event: str, **_: str | int) -> None:
 monitoring.register_event_duration_secs_listener(_on_duration)
 monitoring.register_event_listener(_on_event)
 
-# Notices of several threads (the report's parts) must not run into each other's line: the one
-# whose "..." ends stderr's current line, if any; a notice that starts or ends meanwhile ends
-# that line first, and the interrupted one then says its time on a line of its own.
+# Notices of several threads (the report's parts) must not run into each other's line: the
+# notice whose "..." ends stderr's current line, if any; a notice that starts or ends meanwhile
+# ends that line first, and the interrupted one then says its time on a line of its own.
 _line_lock = threading.Lock()
-_dangling: list[list[bool]] = []  # [the open notice's "interrupted" flag] or []
+_line_owner: list[object] = []  # [the notice owning the open line] or []
 
 
-def _end_dangling_line() -> None:
-    if _dangling:
+def _end_open_line() -> None:
+    if _line_owner:
         print(file=sys.stderr, flush=True)
-        _dangling.pop()[0] = True
+        _line_owner.clear()
 
 
 @contextlib.contextmanager
@@ -100,7 +100,6 @@ def compiling_notice(what: str, after: float | None = None):
     the program. Nothing is printed for a call that compiled nothing or compiled quickly."""
     after = NOTICE_AFTER_S if after is None else after
     me, done, lock, shown = threading.get_ident(), threading.Event(), threading.Lock(), []
-    interrupted = [False]
     before, t0 = Counter(_seen[me]), time.perf_counter()
 
     def watch() -> None:
@@ -113,9 +112,9 @@ def compiling_notice(what: str, after: float | None = None):
             ):
                 with lock, _line_lock:
                     if not done.is_set():
-                        _end_dangling_line()
+                        _end_open_line()
                         print(f"fjtune: compiling {what} ...", end="", file=sys.stderr, flush=True)
-                        _dangling.append(interrupted)
+                        _line_owner.append(done)  # this notice's own token
                         shown.append(True)
                 return
 
@@ -134,11 +133,11 @@ def compiling_notice(what: str, after: float | None = None):
             )
             took = f"{time.perf_counter() - t0:.1f} s ({how})"
             with _line_lock:
-                if _dangling and _dangling[0] is interrupted:  # its own line is still open
-                    _dangling.pop()
+                if _line_owner and _line_owner[0] is done:  # its own line is still open
+                    _line_owner.clear()
                     print(f" {took}", file=sys.stderr, flush=True)
                 else:
-                    _end_dangling_line()
+                    _end_open_line()
                     print(f"fjtune: compiling {what}: {took}", file=sys.stderr, flush=True)
 
 

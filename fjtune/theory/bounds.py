@@ -455,8 +455,8 @@ def _compute_bounds(
         (theta[idx], theta_dot[idx]),
         batch_size=max(1, 2**16 // qs.shape[0]),
     )
-    link_values, t_margin = _on_every_point(link[:, :7], idx, ts.shape[0], periodic)
-    link = jnp.concatenate([link_values, jnp.broadcast_to(link[:, 7:].max(0), link_values.shape)], axis=-1)
+    q_margin = link[:, 7:].max(0)
+    link, t_margin = _on_every_point(link[:, :7], idx, ts.shape[0], periodic)
     # -dFd - dK qr + dK K0^-1 F0 = -(F(theta_t) - F(theta0)) + dK K0^-1 F0, F incl. K qr (eq. 10)
     eps1_t = -(F_pert - rs.F0) + dK * K0i(rs.F0)
     # Delta F4 at zero errors (28): xh4 = K0^-1 F0', x1 = qr, x3 = K0^-1 F0
@@ -527,7 +527,7 @@ def _compute_bounds(
         dG=link[:, 6],
         dB_J=dB / J,
         dK_J=dK / J,
-        q_margin=link[:, 7:].max(0),
+        q_margin=q_margin,
         t_margin=t_margin,
         hb=hb,
         link_stride=stride,
