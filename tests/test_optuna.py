@@ -22,8 +22,7 @@ from fjtune.cli import main
 from fjtune.config.compose import sweeper
 from fjtune.sim.params import GAIN_NAMES
 from fjtune.tune import TrainingObjective, tune
-from fjtune.tune.evaluation import training_and_heldout, training_settings
-from fjtune.tune.from_config import tuning_from
+from fjtune.tune.evaluation import training_and_heldout, training_settings, tuning_from
 from fjtune.verbs import tune as tune_verb
 
 TRAIN = 4
@@ -71,7 +70,7 @@ def test_evaluate_mode_returns_the_tuners_training_objective(tuned, tmp_path):
     assert not np.allclose(moved, res.start)
     step1 = _evaluate(tmp_path, "step1", *_at(moved))
     # the tuner's cost of its second iterate (from the sensitivity run's primal), not recomputed here
-    np.testing.assert_allclose(step1["value"], res.history[1]["cost"], rtol=1e-9)
+    np.testing.assert_allclose(step1["value"], res.history[1].cost, rtol=1e-9)
     assert step1["feasible"] and step1["value"] == step1["cost"]
     np.testing.assert_allclose(list(step1["gains"].values()), moved, rtol=1e-15)
 

@@ -13,6 +13,7 @@ import sys
 
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import fjtune
@@ -20,9 +21,10 @@ from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.params import GAIN_NAMES, StepControl, with_gains
 from fjtune.tune import Optimiser, Space, Tuning, tune
-from fjtune.tune.loop import descend, optimizer
+from fjtune.tune.loop import Descent, Evaluation, descend, optimizer
 from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and_grad
 from fjtune.tune.sensitivity import sensitivity_fn
+from fjtune.tune.transforms import GoalsAt, augmented_lagrangian, finite_value_only, onto_linearized_goals
 
 from helpers import loop_copies, step_arithmetic
 
@@ -229,10 +231,10 @@ def test_apply_if_finite_skips_a_non_finite_step():
         theta = np.asarray(theta)
         g = 2 * (theta - target)
         if len(calls) == 3:
-            return float("nan"), g  # a nan cost with a finite gradient: skipped all the same
+            return Evaluation(float("nan"), g)  # a nan cost with a finite gradient: skipped all the same
         if len(calls) == 5:
-            return 1.0, np.array([np.nan, 0.0])
-        return float(np.sum((theta - target) ** 2)), g
+            return Evaluation(1.0, np.array([np.nan, 0.0]))
+        return Evaluation(float(np.sum((theta - target) ** 2)), g)
 
     box = (np.full(2, -10.0), np.full(2, 10.0))
     d = descend(evaluate, np.zeros(2), box, optimizer("adam", 0.1), steps=8, patience=100)
@@ -247,67 +249,90 @@ def test_apply_if_finite_skips_a_non_finite_step():
 def test_projection_keeps_the_box_and_plateau_stops():
     box = (np.array([-1.0, -1.0]), np.array([0.5, 1.0]))
     d = descend(
-        lambda th: (float(-np.sum(th)), -np.ones(2)), np.zeros(2), box, optimizer("sgd", 1.0), steps=50, patience=3
+        lambda th: Evaluation(float(-np.sum(th)), -np.ones(2)),
+        np.zeros(2),
+        box,
+        optimizer("sgd", 1.0),
+        steps=50,
+        patience=3,
     )
     assert np.all(d.thetas >= box[0]) and np.all(d.thetas <= box[1])
     np.testing.assert_allclose(d.theta, box[1])
     assert d.stopped_early and len(d.costs) < 50
 
 
-def test_reset_after_a_penalty_spike_descends_as_a_fresh_optimiser_would():
-    """One huge gradient (a penalty switching on) fills Adam's moments: without a restart the
-    iterates keep moving along the spike for many steps; with ``reset`` after the spike and
-    after the next evaluation, the rest of the run is exactly a fresh Adam from that point."""
+def test_a_continued_descent_is_the_same_as_one_run():
+    """Two descents, the second continuing from the first's last update and transform state
+    (what robust tuning's rounds do), visit the iterates one descent of both lengths visits."""
     target = np.array([1.0, -0.5])
+    f = lambda th: Evaluation(float(np.sum((np.asarray(th) - target) ** 2)), 2 * (np.asarray(th) - target))
+    box = (np.full(2, -10.0), np.full(2, 10.0))
+    tx = optimizer("adam", 0.1)
+    whole = descend(f, np.zeros(2), box, tx, steps=12, patience=100)
+    first = descend(f, np.zeros(2), box, tx, steps=5, patience=100, update_last=True)
+    rest = descend(f, first.next_theta, box, tx, steps=7, patience=100, state=first.state)
+    joined = Descent.joined([first, rest], 12)
+    np.testing.assert_array_equal(joined.thetas, whole.thetas)
+    np.testing.assert_array_equal(joined.costs, whole.costs)
+    assert (joined.best_step, joined.skipped) == (whole.best_step, whole.skipped)
 
-    def make():
+
+def _sgd_inner():
+    return finite_value_only(optax.apply_if_finite(optax.sgd(0.1), 5))
+
+
+def test_the_lagrangian_restarts_its_optimiser_after_a_penalty_spike_as_a_fresh_one_would():
+    """One huge gradient (a penalty switching on at the 3rd evaluation and off at the 4th) fills
+    Adam's moments: without a restart the iterates keep moving along the spike for many steps;
+    the augmented Lagrangian restarts the optimiser at both changes of form, so that the rest of
+    the run is exactly a fresh Adam from the 4th iterate."""
+    target = np.array([1.0, -0.5])
+    J = lambda th: float(np.sum((np.asarray(th) - target) ** 2))
+    dJ = lambda th: 2 * (np.asarray(th) - target)
+
+    def make(as_goal):
         calls = []
 
         def evaluate(theta):
             calls.append(1)
-            g = 2 * (np.asarray(theta) - target)
-            if len(calls) == 3:
-                g = g + np.array([-1e4, 0.0])  # the spike
-            return float(np.sum((np.asarray(theta) - target) ** 2)), g
+            spike = len(calls) == 3
+            if not as_goal:
+                return Evaluation(J(theta), dJ(theta) + (np.array([-1e4, 0.0]) if spike else 0.0))
+            # rho = 1: the penalty's gradient is g * grad g = (-1e4, 0) where g = 1e4 (on), none where g = -1
+            goals = GoalsAt({"peak_torque_max": 1e4 if spike else -1.0}, {"peak_torque_max": np.array([-1.0, 0.0])})
+            return Evaluation(J(theta), dJ(theta), goals, feasible=not spike)
 
-        return evaluate, calls
+        return evaluate
 
     box = (np.full(2, -10.0), np.full(2, 10.0))
-    opt = optimizer("adam", 0.1)
-    ev, _ = make()
-    plain = descend(ev, np.zeros(2), box, opt, steps=30, patience=100)
-    ev, calls = make()
-    reset = descend(ev, np.zeros(2), box, opt, steps=30, patience=100, reset=lambda: len(calls) in (3, 4))
-    assert reset.resets == 2 and plain.resets == 0
-    # From the 4th iterate on (restarted after its evaluation) the run is a fresh Adam from there.
-    fresh = descend(
-        lambda th: (float(np.sum((np.asarray(th) - target) ** 2)), 2 * (np.asarray(th) - target)),
-        reset.thetas[3],
-        box,
-        opt,
-        steps=27,
-        patience=100,
-    )
-    np.testing.assert_allclose(reset.thetas[3:], fresh.thetas, rtol=0, atol=1e-12)
+    adam = Optimiser("adam", 0.1)
+    plain = descend(make(False), np.zeros(2), box, adam.transform(), steps=30, patience=100)
+    al = Optimiser("adam", 0.1, goal_method="al", al_rho=1.0, al_every=1000).transform(goals=True)
+    restarted = descend(make(True), np.zeros(2), box, al, steps=30, patience=100)
+    assert restarted.resets == 2 and plain.resets == 0
+    fresh = descend(lambda th: Evaluation(J(th), dJ(th)), restarted.thetas[3], box, adam.transform(), 27, patience=100)
+    np.testing.assert_array_equal(restarted.thetas[3:], fresh.thetas)
     # ... which gets far closer to the minimum than the run whose moments kept the spike.
-    assert reset.cost < 0.05 * plain.cost
+    assert J(restarted.thetas[-1]) < 0.05 * J(plain.thetas[-1])
 
 
-def test_augmented_lagrangian_reports_when_its_form_changes():
-    from fjtune.tune.goals import AugmentedLagrangian
-
-    al = AugmentedLagrangian(rho=10.0, every=3)
+def test_augmented_lagrangian_restarts_when_its_form_changes_and_updates_its_multiplier():
+    tx = augmented_lagrangian(_sgd_inner(), rho=10.0, every=3)
+    theta = jnp.zeros(2)
+    state = tx.init(theta)
     grad = {"peak_torque_max": np.ones(2)}
-    seq = []
-    for g in (-0.5, -0.4, 0.2, 0.3, -0.2):  # on at the 3rd; the multiplier update at the 3rd observe
-        al.penalty({"peak_torque_max": g}, grad)
-        al.observe({"peak_torque_max": g})
-        seq.append(al.changed())
-    assert seq[:2] == [False, False]
-    assert seq[2]  # the term switched on (and the multiplier moved)
-    assert not seq[3]  # still on, nothing updated
-    assert al.lam["peak_torque_max"] == pytest.approx(max(0.0, 10.0 * 0.2))
-    assert seq[4] == (al.lam["peak_torque_max"] / al.rho - 0.2 <= 0)  # off again unless the multiplier holds it on
+    restarts = []
+    for g in (-0.5, -0.4, 0.2, 0.3, -0.2):  # on at the 3rd; the multiplier update at the 3rd evaluation
+        before = state.resets
+        _, state = tx.update(jnp.zeros(2), state, theta, value=1.0, goals=GoalsAt({"peak_torque_max": g}, grad))
+        restarts.append(state.resets > before)
+        if g == 0.2:
+            assert state.penalty == pytest.approx(0.5 * 10.0 * 0.2**2)
+    assert restarts[:2] == [False, False]
+    assert restarts[2]  # the term switched on (and the multiplier moved)
+    assert not restarts[3]  # still on, nothing updated
+    assert state.lam["peak_torque_max"] == pytest.approx(max(0.0, 10.0 * 0.2))
+    assert restarts[4] == (state.lam["peak_torque_max"] / state.rho - 0.2 <= 0)  # off unless the multiplier holds it on
 
 
 def test_linearized_projection_takes_off_the_step_across_a_limit_and_pulls_back_an_iterate_over_it():
@@ -337,39 +362,27 @@ def test_linearized_projection_takes_off_the_step_across_a_limit_and_pulls_back_
 
 
 def test_projected_adam_slides_along_a_limit_to_the_constrained_minimum():
-    """min |theta - (2, 1)|^2 subject to theta_0 + theta_1 <= 1: Adam on the objective alone with
-    each step projected onto the (here exact) linearised limit ends at the constrained minimum
-    (1, 0) and never leaves the feasible side, where the penalty method bounces across it."""
-    from fjtune.tune.goals import project_linearized, tangent_gradient
-
+    """min |theta - (2, 1)|^2 subject to theta_0 + theta_1 <= 1: Adam fed the objective's
+    gradient slid along the active limit (``goal_method=projection``'s transform), each step
+    projected onto the (here exact) linearised limit, ends at the constrained minimum (1, 0) and
+    never leaves the feasible side."""
     target, a = np.array([2.0, 1.0]), np.array([1.0, 1.0])
     box = (np.full(2, -10.0), np.full(2, 10.0))
-    last = {}
 
-    def make(slide):
-        def evaluate(theta):
-            theta = np.asarray(theta)
-            last["g"] = ({"peak_torque_max": float(a @ theta - 1.0)}, {"peak_torque_max": a})
-            grad = 2 * (theta - target)
-            return float(np.sum((theta - target) ** 2)), tangent_gradient(grad, *last["g"]) if slide else grad
+    def evaluate(theta):
+        theta = np.asarray(theta)
+        g = float(a @ theta - 1.0)
+        goals = GoalsAt({"peak_torque_max": g}, {"peak_torque_max": a})
+        return Evaluation(float(np.sum((theta - target) ** 2)), 2 * (theta - target), goals, feasible=g <= 0)
 
-        return evaluate
-
-    run = lambda slide: descend(
-        make(slide),
-        np.zeros(2),
-        box,
-        optimizer("adam", 0.1),
-        steps=200,
-        patience=200,
-        project=lambda th, x: project_linearized(th, x, *last["g"], box),
-    )
-    d = run(True)
+    opt = Optimiser("adam", 0.1, steps=200)
+    run = lambda tx: descend(evaluate, np.zeros(2), box, tx, 200, patience=200, project=onto_linearized_goals(box))
+    d = run(opt.transform(goals=True))
     assert np.all(d.thetas @ a <= 1.0 + 1e-9)
     np.testing.assert_allclose(d.thetas[-1], [1.0, 0.0], atol=2e-2)
     # Fed the whole gradient, Adam's per-coordinate step on the limit is across it: it sticks
     # where it first met the limit.
-    stuck = run(False)
+    stuck = run(opt.transform(goals=False))
     assert np.linalg.norm(stuck.thetas[-1] - [1.0, 0.0]) > 0.2
 
 
@@ -588,14 +601,15 @@ def test_held_out_order_takes_the_cheapest_then_a_ladder_of_roomier_candidates()
     as fallbacks, the cheapest one at least 1 %, then 3 %, then 10 % inside its tightest goal on
     the training draws (as many as fit before the last), then the roomiest; without a goal, the
     cheapest."""
-    from fjtune.tune import FALLBACK_RUNGS, TuneResult
+    from fjtune.tune import FALLBACK_RUNGS, TuneResult, TuneStep
     from fjtune.tune.goals import Goals
 
     assert FALLBACK_RUNGS == (0.01, 0.03, 0.10)  # the ladder below is written for them
     g = [-0.001, -0.30, -0.002, -0.20, -0.005, -0.02, -0.012, -0.04, -0.11]  # g_peak_torque_max, all feasible
     cost = [0.5, 0.99, 0.4, 0.9, 0.45, 0.6, 0.55, 0.7, 0.8]
-    history = [{"cost": c, "g_peak_torque_max": v, "feasible": True} for c, v in zip(cost, g)]
-    candidates = sorted(range(9), key=lambda i: cost[i])  # 2, 4, 0, 6, 5, 7, 8, 3, 1
+    step = lambda c, v: TuneStep(c, {"peak_torque_max": v}, 0, True, 40.0, 1e-3, 0, 0)
+    history = tuple(step(c, v) for c, v in zip(cost, g))
+    candidates = tuple(sorted(range(9), key=lambda i: cost[i]))  # 2, 4, 0, 6, 5, 7, 8, 3, 1
     res = TuneResult(
         gains=None,
         start=None,

@@ -140,7 +140,7 @@ def test_constraints_judge_the_torque_on_the_own_delays_and_the_margin_on_the_sc
     and the delay margin's g (0 on every feasible iterate) is left out of the fallbacks' slack."""
     from types import SimpleNamespace
 
-    from fjtune.tune import TuneResult
+    from fjtune.tune import TuneResult, TuneStep
     from fjtune.tune.goals import Goals, constraints
 
     B, m = 4, 2
@@ -158,8 +158,10 @@ def test_constraints_judge_the_torque_on_the_own_delays_and_the_margin_on_the_sc
     assert g["peak_torque_max"] == pytest.approx(40.0 / 50.0 - 1.0)
     assert g["delay_margin_min"] == 0.5 and not np.any(dg["delay_margin_min"])
     costs_and_g = ((1.0, -0.001), (2.0, -0.002), (3.0, -0.001), (4.0, -0.2))
-    history = [{"cost": c, "g_peak_torque_max": v, "g_delay_margin_min": 0.0} for c, v in costs_and_g]
-    res = TuneResult(None, None, None, None, None, goals, history, candidates=[0, 1, 2, 3])
+    history = tuple(
+        TuneStep(c, {"peak_torque_max": v, "delay_margin_min": 0.0}, 0, True, 40.0, 1e-3, 0, 0) for c, v in costs_and_g
+    )
+    res = TuneResult(None, None, None, None, None, goals, history, candidates=(0, 1, 2, 3))
     # two cheapest, the cheapest 1 % inside the torque limit, the rest; the margin's g in the
     # slack would make every slack 0: no rung, [0, 1, 2, 3]
     assert res.held_out_order(4) == [0, 1, 3, 2]

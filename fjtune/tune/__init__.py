@@ -11,9 +11,7 @@ of :mod:`.loop`. ``python -m fjtune tune`` (``fjtune.verbs.tune``) adds the held
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,12 +23,13 @@ from ..model.robots import Robot
 from ..sim.memory import chunk_size_for
 from ..sim.params import GAIN_NAMES, SimParams, SimSettings, StepControl, with_gains
 from . import objective
-from .goals import AugmentedLagrangian, Goals, constraints, feasible, project_linearized, tangent_gradient
-from .loop import Descent, Optimiser, descend
+from .goals import Goals, constraints, feasible
+from .loop import Descent, Evaluation, Optimiser, descend
 from .objective import Objective
 from .sensitivity import Sensitivity
 from .space import Space
 from .training import Trainer
+from .transforms import GoalsAt, onto_linearized_goals
 from .tuning import Tuning
 
 # The held-out fallbacks' slack (-g in the tightest goal: relative to the limit less the margin).
@@ -41,6 +40,35 @@ FALLBACK_RUNGS = (0.01, 0.03, 0.10)
 
 
 @dataclasses.dataclass(frozen=True)
+class TuneStep:
+    """The tuner's record of one evaluated iterate (on the first ``members`` training draws, the
+    ones at their own delays; under a delay margin the rest are the same at the scaled delays)."""
+
+    cost: float  # the objective at the iterate (normalised at the start)
+    goals: dict  # each hard goal's g (<= 0: met with tune.goal_margin), by goal name
+    batch: int  # the training batch's round (the adversary's; 0 without one)
+    feasible: bool  # every goal met on the training draws
+    peak_torque: float  # the worst peak |u| of the draws that did not fail [Nm]
+    dt: float  # the training runs' step [s]
+    failures: int  # draws that failed, confirmed at the finer step
+    numerical_failures: int  # draws that failed at the step only (their measures from the finer run)
+    delay_failures: int | None = None  # under a delay margin: draws that fail with both delays scaled
+
+    @property
+    def slack(self) -> float:
+        """The tightest goal's g (0 without goals): how far inside its limits the iterate is.
+        The delay margin's g is 0 on every feasible iterate: it says nothing of room."""
+        return max((v for name, v in self.goals.items() if name != "delay_margin_min"), default=0.0)
+
+    def as_dict(self) -> dict:
+        """Flat, as files and minimisers take it: ``g_GOAL`` for each goal."""
+        out = {"cost": self.cost, **{f"g_{k}": v for k, v in self.goals.items()}, "batch": self.batch}
+        out |= {"feasible": self.feasible, "peak_torque": self.peak_torque, "dt": self.dt}
+        out |= {"failures": self.failures, "numerical_failures": self.numerical_failures}
+        return out | ({} if self.delay_failures is None else {"delay_failures": self.delay_failures})
+
+
+@dataclasses.dataclass(frozen=True)
 class TuneResult:
     gains: Float[np.ndarray, "6"] | None  # the tuned gains, k1 k2 k01 k3 k4 k02 (None: no iterate met the goals)
     start: Float[np.ndarray, "6"]
@@ -48,11 +76,11 @@ class TuneResult:
     objective: Objective  # normalised at the start, so costs are comparable
     descent: Descent  # its costs are the augmented Lagrangian's under goal_method=al (else the cost itself)
     goals: Goals
-    history: list  # per evaluation: cost, each goal's g, feasible, the training step, failures
-    candidates: list  # evaluations that met every goal on the training draws, lowest cost first
-    adversary: list = dataclasses.field(default_factory=list)  # the worst-case rounds (tune.adversary)
+    history: tuple[TuneStep, ...]  # every evaluation, in order
+    candidates: tuple[int, ...]  # evaluations that met every goal on the last training batch, lowest cost first
+    adversary: tuple = ()  # the worst-case rounds (tune.adversary)
 
-    def held_out_order(self, k: int) -> list:
+    def held_out_order(self, k: int) -> list[int]:
         """The candidates to check on the held-out draws, at most ``k``: the ceil(k/2) lowest-cost
         ones, then (when a goal is imposed) fallbacks: the cheapest candidate at least 1 %, 3 %
         and 10 % inside its tightest goal on the training draws (``FALLBACK_RUNGS``, as many
@@ -61,13 +89,9 @@ class TuneResult:
         nearest designs with room for that, so that a miss by a few per cent costs a few per
         cent of the objective, not a fall back to an early iterate."""
         if not self.goals.any or k <= 1:
-            return self.candidates[:k]
-        chosen = self.candidates[: k - k // 2]
-        # the delay margin's g is 0 on every feasible candidate: it says nothing of room
-        slack = lambda i: max(
-            (v for name, v in self.history[i].items() if name.startswith("g_") and name != "g_delay_margin_min"),
-            default=0.0,
-        )
+            return list(self.candidates[:k])
+        chosen = list(self.candidates[: k - k // 2])
+        slack = lambda i: self.history[i].slack
         for rung in FALLBACK_RUNGS[: k // 2 - 1]:
             inside = [i for i in self.candidates if slack(i) <= -rung and i not in chosen]
             chosen += inside[:1]
@@ -135,21 +159,68 @@ def _constraints(goals: Goals, s, B: int) -> tuple[dict, dict]:
     return constraints(goals, s, failures / B, nominal=B)
 
 
-def _entry(value, g: dict, s, info: dict, B: int, batch: int = 0) -> dict:
-    """One evaluation's record: its cost, each goal's g, the training batch (robust tuning's
-    round), feasibility, the worst peak, the numerics; the peak and the failures are the first
-    ``B`` members' (the draws at their own delays), ``delay_failures`` the rest's."""
+def _step_record(value, g: dict, s, info: dict, B: int, batch: int = 0) -> TuneStep:
+    """One evaluation's record; the peak and the failures are the first ``B`` members' (the
+    draws at their own delays), ``delay_failures`` the rest's."""
     ok = np.asarray(s.ok, bool)
-    split = {"failures": int(np.sum(~ok[:B]))} | ({"delay_failures": int(np.sum(~ok[B:]))} if len(ok) > B else {})
-    return {
-        "cost": float(value),
-        **{f"g_{k}": float(v) for k, v in g.items()},
-        "batch": batch,
-        "feasible": feasible(g),
-        "peak_torque": float(np.max(np.where(ok[:B], np.asarray(s.peak_torque)[:B], -np.inf))),
-        **info,
-        **split,
-    }
+    return TuneStep(
+        cost=float(value),
+        goals={k: float(v) for k, v in g.items()},
+        batch=batch,
+        feasible=feasible(g),
+        peak_torque=float(np.max(np.where(ok[:B], np.asarray(s.peak_torque)[:B], -np.inf))),
+        dt=info["dt"],
+        failures=int(np.sum(~ok[:B])),
+        numerical_failures=info["numerical_failures"],
+        delay_failures=int(np.sum(~ok[B:])) if len(ok) > B else None,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Assess:
+    """A training evaluation (its Sensitivity and numerics) as the descent's :class:`Evaluation`:
+    the objective's value and gradient, the goals, the tuner's record (``aux``: the evaluation)."""
+
+    obj: Objective
+    goals: Goals
+    members: int
+    batch: int
+
+    def __call__(self, evaluated) -> Evaluation:
+        s, info = evaluated
+        value, grad = objective.value_and_grad(self.obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
+        g, dg = _constraints(self.goals, s, self.members)
+        record = _step_record(value, g, s, info, self.members, self.batch)
+        return Evaluation(
+            cost=float(value),
+            grad=grad,
+            goals=GoalsAt(g, dg),
+            feasible=record.feasible,
+            label="",
+            record=(record, s, info),
+        )
+
+
+def _warn_missed_at_start(goals: Goals, g0: dict, B: int) -> None:
+    for k, v in g0.items():  # warn and continue: the tuner moves toward the goal
+        if v > 0:
+            by = (
+                f": {round(v * B)} of {B} fail with both delays x {goals.delay_margin_min:g}"
+                if k == "delay_margin_min"
+                else f" by {v:+.3g} (relative, with tune.goal_margin)"
+            )
+            print(
+                f"fjtune: warning: tune.{k}: the start misses it on the training draws{by}; tuning toward it",
+                file=sys.stderr,
+            )
+
+
+def _rounds(steps: int, every: int | None) -> list[int]:
+    """The evaluations of each training batch: all ``steps`` on one, or ``every`` per
+    adversary round (the last round the rest)."""
+    if every is None:
+        return [steps]
+    return [min(every, steps - start) for start in range(0, steps, every)]
 
 
 def tune(
@@ -168,99 +239,83 @@ def tune(
 
     The training runs take their step from the members' stiffness at each iterate and verify
     failures (:class:`.training.Trainer`); the hard goals (:mod:`.goals`) are constraints,
-    enforced by projecting each step onto them linearised (``Optimiser(goal_method=
-    "projection")``) or by an augmented Lagrangian (``"al"``). The result's ``gains`` are the lowest-cost
-    iterate that meets every goal on the training draws. ``adversary``
-    (:class:`.adversary.Adversary`): worst-case rounds between the gain steps, each replacing
-    the last training member; the descent then runs every step and the design is chosen among
-    the evaluations on the last batch.
+    enforced by the optimiser's transform (:mod:`.transforms`): the step slid along them and
+    projected onto them linearised (``Optimiser(goal_method="projection")``), or an augmented
+    Lagrangian (``"al"``). The result's ``gains`` are the lowest-cost iterate that meets every
+    goal on the training draws. ``adversary`` (:class:`.adversary.Adversary`): the outer loop
+    of robust tuning; every ``adversary.every`` evaluations a worst-case round at the current
+    gains replaces the last training member, the descent continuing on the new batch (the
+    optimiser's state kept); it runs every step, and the design is chosen among the evaluations
+    on the last batch.
     """
     space, goals, o = tuning.space, tuning.goals, tuning.optimiser
     obj = _windowed(tuning.objective, settings)
     trainer = _setup(robot, train, settings, controller, tuning, step, memory_budget_mb)
-    opt = o.transform()
     B = int(np.shape(train.gains)[0])
 
-    cache = [trainer(space.theta0)]  # the start's evaluation: sets the scales, is the first step
-    obj = _normalized(tuning, obj, cache[0][0])
-    g0, _ = _constraints(goals, cache[0][0], B)
-    for k, v in g0.items():  # warn and continue: the tuner moves toward the goal
-        if v > 0:
-            by = (
-                f": {round(v * B)} of {B} fail with both delays x {goals.delay_margin_min:g}"
-                if k == "delay_margin_min"
-                else f" by {v:+.3g} (relative, with tune.goal_margin)"
-            )
-            print(
-                f"fjtune: warning: tune.{k}: the start misses it on the training draws{by}; tuning toward it",
-                file=sys.stderr,
-            )
-    use_al = goals.any and o.goal_method == "al"
-    al = AugmentedLagrangian(rho=o.al_rho, every=o.al_every)
-    history: list[dict] = []
+    start = trainer(space.theta0)  # the start's evaluation: sets the scales, is the first step
+    obj = _normalized(tuning, obj, start[0])
+    _warn_missed_at_start(goals, _constraints(goals, start[0], B)[0], B)
+    transform = o.transform(goals=goals.any)
+    project = onto_linearized_goals(space.log_box) if goals.any and o.goal_method == "projection" else None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
 
-    state: dict[str, Any] = {"trainer": trainer, "round": 0, "last": None}
-
-    def evaluate(theta):
-        if adversary is not None and adversary.due(len(history)):
-            s_prev, info_prev = state["last"]
-            batch = adversary.round(
-                np.asarray(space.gains(theta)), state["trainer"].train, np.asarray(s_prev.rms_error), info_prev["dt"]
-            )
-            state["trainer"] = dataclasses.replace(state["trainer"], train=batch)
-            state["round"] += 1
-        s, info = cache.pop() if cache else state["trainer"](theta)
-        state["last"] = (s, info)
-        value, grad = objective.value_and_grad(obj, s.rms_error, s.rms_torque, s.ok, s.d_rms_error, s.d_rms_torque)
-        g, dg = _constraints(goals, s, B)
-        state["g"] = (g, dg)
-        if use_al:
-            pen, dpen = al.penalty(g, dg)
-            al.observe(g)
-        else:  # projection (or no goals): the objective's gradient, slid along the active limits
-            pen, dpen, grad = 0.0, 0.0, tangent_gradient(np.asarray(grad), g, dg)
-        history.append(_entry(value, g, s, info, B, batch=state["round"]))
-        state["lagrangian"] = float(value) + pen
-        return state["lagrangian"], np.asarray(grad) + dpen
-
-    def score() -> float:
-        """What the plateau test judges: the objective of feasible iterates once one is found
-        (an infeasible one never counts as progress), the Lagrangian until then."""
-        h = history[-1]
-        if h["feasible"]:
-            return h["cost"]
-        return math.inf if any(e["feasible"] for e in history) else state["lagrangian"]
-
-    def project(theta, proposed):
-        return project_linearized(theta, proposed, *state["g"], space.log_box)  # type: ignore[call-arg]  # g: (g, grad)
-
+        bar = tqdm(total=o.steps, desc="tune", unit="step")
+    lengths = _rounds(o.steps, adversary.every if adversary is not None else None)
     patience = o.steps if adversary is not None else o.patience  # batches' costs are not comparable
-    descent = descend(
-        evaluate,
-        space.theta0,
-        space.log_box,
-        opt,
-        o.steps,
-        patience=patience,
-        min_delta=o.min_delta,
-        progress=progress,
-        describe=lambda th: gains_text(space.gains(th)),
-        reset=al.changed if use_al else None,
-        score=score,
-        project=project if goals.any and not use_al else None,
-    )
-    ok = [i for i, h in enumerate(history) if h["feasible"] and np.isfinite(h["cost"]) and h["batch"] == state["round"]]
-    candidates = sorted(ok, key=lambda i: history[i]["cost"])
+    parts: list[Descent] = []
+    theta, state = space.theta0, None
+    first: tuple | None = start
+    labelled = lambda ev, th: ev._replace(label=gains_text(space.gains(th)))  # the progress bar's
+    for r, length in enumerate(lengths):
+        assess = _Assess(obj, goals, B, r)
+
+        def evaluate(th, assess=assess, trainer=trainer):
+            return labelled(assess(trainer(th)), th)
+
+        part = descend(
+            evaluate,
+            theta,
+            space.log_box,
+            transform,
+            length,
+            project=project,
+            patience=patience,
+            min_delta=o.min_delta,
+            progress=bar or False,
+            first=None if first is None else labelled(assess(first), theta),
+            state=state,
+            update_last=r < len(lengths) - 1,
+        )
+        parts.append(part)
+        if r == len(lengths) - 1:
+            break
+        # The adversary's round at the next iterate, from the last evaluation's errors and step.
+        assert part.last is not None and part.next_theta is not None  # update_last: the last was updated
+        _, s_last, info_last = part.last.record
+        theta, state, first = part.next_theta, part.state, None
+        gains = np.asarray(space.gains(theta))
+        batch = adversary.round(gains, trainer.train, np.asarray(s_last.rms_error), info_last["dt"])
+        trainer = dataclasses.replace(trainer, train=batch)
+    if bar is not None:
+        bar.close()
+    descent = Descent.joined(parts, o.steps) if len(parts) > 1 else parts[0]
+    history = tuple(rec for rec, _, _ in descent.records)
+    last_batch = len(parts) - 1
+    ok = [i for i, h in enumerate(history) if h.feasible and np.isfinite(h.cost) and h.batch == last_batch]
+    candidates = tuple(sorted(ok, key=lambda i: history[i].cost))
     result = TuneResult(
         gains=None,
         start=space.start,
         space=space,
         objective=obj,
-        descent=descent,
+        descent=dataclasses.replace(descent, records=(), last=None, state=None),
         goals=goals,
         history=history,
         candidates=candidates,
-        adversary=adversary.rounds if adversary else [],
+        adversary=tuple(adversary.rounds) if adversary else (),
     )
     return dataclasses.replace(result, gains=result.gains_at(candidates[0]) if candidates else None)
 
@@ -307,15 +362,16 @@ class TrainingObjective:
     def _record(self, s, info: dict) -> dict:
         value = objective.cost(self.objective, jnp.asarray(s.rms_error), jnp.asarray(s.rms_torque), jnp.asarray(s.ok))
         g, _ = _constraints(self.goals, s, self._batch)
-        entry = _entry(value, g, s, info, self._batch)
+        record = _step_record(value, g, s, info, self._batch)
         violation = sum(max(0.0, v) if np.isfinite(v) else 1.0 for v in g.values())
-        penalty = 0.0 if entry["feasible"] else self.objective.failure_penalty * (1.0 + violation)
-        return {"value": entry["cost"] + penalty, **entry}
+        penalty = 0.0 if record.feasible else self.objective.failure_penalty * (1.0 + violation)
+        return {"value": record.cost + penalty, **record.as_dict()}
 
 
 __all__ = [
     "tune",
     "TuneResult",
+    "TuneStep",
     "TrainingObjective",
     "Tuning",
     "Optimiser",

@@ -1,4 +1,5 @@
-"""Robust tuning against a searched worst case (``tune.adversary=true``).
+"""Robust tuning against a searched worst case (``tune.adversary=true``): the outer loop of
+:func:`fjtune.tune.tune` around its descent.
 
 Gain steps and worst-case steps alternate: every ``tune.adversary_every`` evaluations the
 tuner stops at its current gains and a short worst-case search (:func:`fjtune.worst.ascend`,

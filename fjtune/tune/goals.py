@@ -1,6 +1,6 @@
 """Hard goals for the tuner: limits on the peak torque, the RMS torque and the failure rate,
-enforced as constraints by an augmented Lagrangian (MATLAB systune's hard goals, DiffTune's
-feasible set), not folded into the weighted objective.
+enforced as constraints (MATLAB systune's hard goals, DiffTune's feasible set), not folded into
+the weighted objective.
 
 The peak torque is a maximum over the run, the draws and the joints: its gradient jumps from
 sample to sample. Each goal is written g(theta) <= 0 with a smooth stand-in: per member the
@@ -28,6 +28,9 @@ Two ways to enforce them (``tune.goal_method``):
   lambda_i/rho + g_i)^2 - lambda_i^2 / (2 rho); every ``every`` evaluations lambda_i <- max(0,
   lambda_i + rho g_i), and rho grows while the violation does not halve; the optimiser restarts
   whenever L changes form. On two_link under a peak limit its iterates bounce on the limit.
+
+Both are optax transforms around the optimiser (:mod:`.transforms`); this module holds the goals
+and the geometry they use.
 
 The reported design is the iterate with the lowest J among those that meet every goal with the
 margin on the training draws, then checked on the held-out draws (:mod:`.evaluation`).
@@ -109,60 +112,6 @@ def constraints(goals: Goals, s, failure_rate: float, nominal: int | None = None
         g["delay_margin_min"] = float(np.mean(~scaled_ok)) if len(scaled_ok) else math.inf
         grad["delay_margin_min"] = np.zeros(m)
     return g, grad
-
-
-@dataclasses.dataclass
-class AugmentedLagrangian:
-    """The multipliers and the penalty weight, updated every ``every`` evaluations."""
-
-    rho: float = 10.0
-    every: int = 10
-    growth: float = 2.0
-    rho_max: float = 1e4
-    lam: dict = dataclasses.field(default_factory=dict)
-    _count: int = 0
-    _last_violation: float = math.inf
-    _worst: float = 0.0
-    _active: frozenset = frozenset()  # goals whose penalty term was on at the last evaluation
-    _changed: bool = False  # the penalty switched a term on or off, or the multipliers moved
-
-    def penalty(self, g: dict, grad: dict) -> tuple[float, np.ndarray | float]:
-        """(the penalty terms of L, their gradient); the failure rate's g has no gradient and
-        enters only through feasibility."""
-        value, gradient, on = 0.0, 0.0, set()
-        for k, gk in g.items():
-            if k in NO_GRADIENT or not math.isfinite(gk):
-                continue
-            lam = self.lam.get(k, 0.0)
-            active = max(0.0, lam / self.rho + gk)
-            value += 0.5 * self.rho * active**2 - lam**2 / (2 * self.rho)
-            gradient = gradient + self.rho * active * grad[k]
-            if active > 0:
-                on.add(k)
-        self._changed = frozenset(on) != self._active
-        self._active = frozenset(on)
-        return value, gradient
-
-    def changed(self) -> bool:
-        """Whether L changed form at the last evaluation (a term switched on or off, or the
-        multipliers and rho were updated): the moment to restart an adaptive optimiser."""
-        return self._changed
-
-    def observe(self, g: dict) -> None:
-        """Count an evaluation; every ``every`` of them update the multipliers and rho."""
-        finite = [v for k, v in g.items() if k not in NO_GRADIENT and math.isfinite(v)]
-        self._worst = max([self._worst, *[max(0.0, v) for v in finite]])
-        self._count += 1
-        if self._count % self.every:
-            return
-        before = (dict(self.lam), self.rho)
-        for k, gk in g.items():
-            if k not in NO_GRADIENT and math.isfinite(gk):
-                self.lam[k] = max(0.0, self.lam.get(k, 0.0) + self.rho * gk)
-        if self._worst > 0.5 * self._last_violation:
-            self.rho = min(self.rho * self.growth, self.rho_max)
-        self._changed |= (dict(self.lam), self.rho) != before
-        self._last_violation, self._worst = self._worst, 0.0
 
 
 METHODS = ("projection", "al")

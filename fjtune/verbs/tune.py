@@ -13,6 +13,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ from ..study.confidence import failure_upper_bound
 from ..study.margin import draws_to_decide
 from ..study.statements import counts_decision
 from ..study.tables import csv_text
-from ..tune import TrainingObjective, gains_text, tune
+from ..tune import TrainingObjective, TuneStep, gains_text, tune
 from ..tune.adversary import adversary_from, worst_cases
 from ..tune.adversary import check as check_adversary
 from ..tune.adversary import summary as adversary_summary
@@ -194,7 +195,7 @@ def delay_record(cfg: Config, res, heldout: dict, chosen: str | None) -> dict:
         if candidates:
             best = min(candidates, key=lambda label: check[label]["failed"] + check[label]["unresolved"])
             why = f"no candidate keeps it on the held-out draws (the best: {counts_text(check[best])})"
-        elif not any(h["g_delay_margin_min"] <= 0 for h in res.history):
+        elif not any(h.goals["delay_margin_min"] <= 0 for h in res.history):
             why = f"no iterate kept every training draw bounded with both delays x {S:g}"
         else:
             why = "no iterate met every hard goal on the training draws"
@@ -365,7 +366,7 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
             heldout[label]["delay_margin"] = d
     met = [label for label in labels if label != "initial" and all(goals_met(res.goals, heldout[label]).values())]
     # The lowest training cost among those that meet them (held_out_order: cheapest, then the fallbacks).
-    chosen = min(met, key=lambda label: res.history[evaluation[label]]["cost"]) if met else None
+    chosen = min(met, key=lambda label: res.history[evaluation[label]].cost) if met else None
     cheapest = next(iter(evaluation), None)
     if cheapest is not None and cheapest not in met:
         _warn_fallback(t, res.goals, heldout, cheapest, chosen)
@@ -380,13 +381,13 @@ def tuned_design(cfg: Config, problem, train, held, *, start=None, goals_overrid
     return res, rec, runs, time, chosen
 
 
-def stalled(history: list, members: int) -> str | None:
+def stalled(history: Sequence[TuneStep], members: int) -> str | None:
     """What to say when the descent never left the start: the cost the same at every evaluation
     (the failure penalty alone, where every training draw failed: its gradient is zero)."""
-    costs = [h["cost"] for h in history]
+    costs = [h.cost for h in history]
     if len(costs) < 2 or any(c != costs[0] for c in costs):
         return None
-    failed = all(h["failures"] + h.get("numerical_failures", 0) >= members for h in history)
+    failed = all(h.failures + h.numerical_failures >= members for h in history)
     why = (
         "every training draw failed (diverged or turned non-finite) at every evaluation"
         if failed
@@ -444,21 +445,21 @@ def main(cfg: Config, outdir: Path) -> dict | float:
         "goals": dataclasses.asdict(res.goals),
         **rec,
         "training": {
-            "initial_cost": h[0]["cost"],
-            "best_cost": h[res.candidates[0]]["cost"] if res.candidates else None,
+            "initial_cost": h[0].cost,
+            "best_cost": h[res.candidates[0]].cost if res.candidates else None,
             "best_step": res.candidates[0] if res.candidates else None,
             "evaluations": len(h),
             "skipped": d.skipped,
             "stopped_early": d.stopped_early,
             "optimizer_resets": d.resets,
-            "cost": [e["cost"] for e in h],
+            "cost": [e.cost for e in h],
             "lagrangian": d.costs,
-            "feasible": [e["feasible"] for e in h],
-            "step": [e["dt"] for e in h],
-            "numerical_failures": [e["numerical_failures"] for e in h],
-            "failures": [e["failures"] for e in h],
+            "feasible": [e.feasible for e in h],
+            "step": [e.dt for e in h],
+            "numerical_failures": [e.numerical_failures for e in h],
+            "failures": [e.failures for e in h],
             # the training draws at both delays x tune.delay_margin_min that fail, per evaluation
-            **({"delay_failures": [e["delay_failures"] for e in h]} if res.goals.delay_margin_min else {}),
+            **({"delay_failures": [e.delay_failures for e in h]} if res.goals.delay_margin_min else {}),
             "objective": dataclasses.asdict(res.objective),
             "train_ids": [0, t.train_seeds],
             "heldout_ids": [t.heldout_start, t.heldout_start + t.heldout_seeds],
@@ -475,12 +476,12 @@ def main(cfg: Config, outdir: Path) -> dict | float:
     write_json(outdir / "tune.json", out)
     write_npz(
         outdir / "history.npz",
-        cost=np.array([e["cost"] for e in h]),
+        cost=np.array([e.cost for e in h]),
         gains=np.stack([np.asarray(res.space.gains(th)) for th in d.thetas]),
     )
-    best = res.candidates[0] if res.candidates else int(np.argmin([e["cost"] for e in h]))
+    best = res.candidates[0] if res.candidates else int(np.argmin([e.cost for e in h]))
     save_figure(
-        cost_history(np.array([e["cost"] for e in h]), best, f"{cfg.name}: training cost"),
+        cost_history(np.array([e.cost for e in h]), best, f"{cfg.name}: training cost"),
         outdir / "tune_cost.png",
         dpi=110,
     )
