@@ -64,7 +64,8 @@ def _heldout(overrides: list[str], gains: dict) -> dict:
 
     import fjtune
     from fjtune.config import step_control_from
-    from fjtune.tune.evaluation import heldout_runs, training_and_heldout
+    from fjtune.tune.evaluation import heldout_runs
+    from fjtune.tune.from_config import training_and_heldout
 
     cfg = fjtune.config.load_config("two_link", *overrides)
     problem = fjtune.config.problem_from(cfg)
@@ -89,7 +90,7 @@ def _reach(a, limit: float, base: dict) -> dict:
 
     import fjtune
     from fjtune.sim.params import GAIN_NAMES, with_each_gains
-    from fjtune.tune.evaluation import training_and_heldout
+    from fjtune.tune.from_config import training_and_heldout
 
     rec = json.loads((REPO / "results" / "tune" / "two_link_goal" / "tune.json").read_text())
     center = np.log([rec["tuned"]["gains"][k] for k in GAIN_NAMES])

@@ -21,7 +21,7 @@ from fjtune.sim.uncertainty import check_valid
 from fjtune.study.theory_columns import theory_columns, with_theory
 from fjtune.theory import NOT_EVALUABLE, theory_unavailable
 from fjtune.theory.certificate import certificate, certificate_table
-from fjtune.tune.evaluation import theorem_beside
+from fjtune.tune.from_config import theorem_beside
 from fjtune.verbs.check import validate
 
 

@@ -22,7 +22,7 @@ from fjtune.cli import main
 from fjtune.config.compose import sweeper
 from fjtune.sim.params import GAIN_NAMES
 from fjtune.tune import TrainingObjective, tune
-from fjtune.tune.evaluation import training_and_heldout, training_settings, tuning_from
+from fjtune.tune.from_config import training_and_heldout, training_settings, tuning_from
 from fjtune.verbs import tune as tune_verb
 
 TRAIN = 4

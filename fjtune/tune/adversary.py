@@ -12,7 +12,7 @@ adversary the descent runs all ``tune.steps`` (no early stop) and the tuned desi
 among the evaluations on the last batch.
 
 The held-out record then adds the worst case searched (the full ``worst.budget``) against the
-start's and the tuned gains (:func:`worst_cases`).
+start's and the tuned gains (:func:`fjtune.tune.from_config.worst_cases`).
 """
 
 from __future__ import annotations
@@ -23,26 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config
 from ..control import Controller
-from ..errors import FjtuneError
 from ..model.robots import Robot
 from ..sim.params import SimParams, SimSettings
-from ..sim.problem import Problem
-from ..sim.uncertainty import Box, box_from
-from ..worst import ascend, worst_case
-from ..worst.case import validate as validate_worst
+from ..sim.uncertainty import Box
+from ..worst import ascend
 from ..worst.probe import Probe
-
-
-def check(cfg: Config, problem: Problem) -> None:
-    """tune.adversary_* and the worst.* keys the adversary uses (FjtuneError on bad input)."""
-    t = cfg.tune
-    for key in ("adversary_every", "adversary_iterations"):
-        v = getattr(t, key)
-        if not (isinstance(v, int) and v >= 1):
-            raise FjtuneError(f"tune.{key}", v, "must be an integer >= 1")
-    validate_worst(cfg, problem)
 
 
 @dataclasses.dataclass
@@ -132,43 +118,3 @@ def summary(out: dict) -> str:
             f"{m['rms_error']:.4g} RMS error ({m['status']}, {w['source']})"
         )
     return "\n".join(lines)
-
-
-def adversary_from(cfg: Config, problem: Problem, settings: SimSettings) -> Adversary | None:
-    """The adversary of ``tune.adversary`` (None when off)."""
-    if not cfg.tune.adversary:
-        return None
-    w, t = cfg.worst, cfg.tune
-    return Adversary(
-        problem.robot,
-        problem.controller,
-        settings,
-        problem.params,
-        box_from(problem.robot, problem.params, cfg.montecarlo),
-        w.measure,
-        t.adversary_every,
-        t.adversary_iterations,
-        w.starts,
-        w.directions,
-        w.step,
-        w.fd_step,
-        w.power,
-        float(w.save_every),
-        cfg.seed,
-    )
-
-
-def worst_cases(cfg: Config, problem: Problem, designs: dict[str, np.ndarray]) -> dict[str, dict]:
-    """The worst case searched against each design's gains (the held-out record's): its
-    measures, where it came from and the Monte-Carlo maximum of the first batch."""
-    out = {}
-    for label, gains in designs.items():
-        wc = worst_case(cfg, problem, gains=np.asarray(gains, float), compare=False)
-        out[label] = {
-            "measures": wc.metrics,
-            "source": wc.source,
-            "numbers": wc.numbers,
-            "first_batch_max": wc.montecarlo["first_batch"]["max"],
-            "compute": wc.compute,
-        }
-    return out

@@ -1,6 +1,6 @@
-"""Tuning a configured experiment, beside the loop itself: the training runs' settings, the
-Monte-Carlo training and held-out batches, and the held-out evaluation of gain sets (the
-library half of ``python -m fjtune tune``, which writes what these compute).
+"""The held-out evaluation of gain sets, beside the tuning loop: their measures and verdicts on
+draws the tuner did not train on, and the goals checked against them (the library half of
+``python -m fjtune tune``, which writes what these compute).
 
 Training and evaluation run in float64 whatever sim.precision says (the sensitivities are
 checked against finite differences in float64 only).
@@ -15,37 +15,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import Config, robot_of, settings_from
 from ..control import Controller
 from ..model.robots import Robot
 from ..sim.metrics import METRIC_NAMES, summarize
-from ..sim.montecarlo import draw
 from ..sim.params import SimParams, SimSettings, StepControl, broadcast, with_each_gains
 from ..sim.simulate import simulate
 from ..sim.status import Status
-from ..theory import CONDITION_NAMES, bounds_from_config, evaluate, theory_unavailable
-from ..theory.certificate import constants_of
 from . import delay_settings, with_delays_scaled
 
 HELDOUT_KEYS = ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "failure_rate")
 # What the hard goals are checked against on the held-out draws: worst case over the draws.
 WORST_KEYS = ("peak_torque_worst", "rms_torque_worst")
 _FIGURE_POINTS = 2000  # samples per trajectory kept for the closed-loop figure
-
-
-def training_settings(c: Config) -> SimSettings:
-    """The simulation settings of the training runs: sim.*, with tune.t_end as the horizon."""
-    s = settings_from(c)
-    return s if c.tune.t_end is None else dataclasses.replace(s, t_end=float(c.tune.t_end))
-
-
-def training_and_heldout(c: Config, base: SimParams) -> tuple[SimParams, SimParams]:
-    """The Monte-Carlo draws of ``base`` the tuning trains on (ids 0 .. tune.train_seeds-1) and
-    those it is judged on (tune.heldout_seeds from tune.heldout_start: disjoint)."""
-    t = c.tune
-    train = draw(base, c.montecarlo, c.seed, np.arange(t.train_seeds))
-    held = draw(base, c.montecarlo, c.seed, np.arange(t.heldout_start, t.heldout_start + t.heldout_seeds))
-    return train, held
 
 
 def heldout_runs(
@@ -168,27 +149,4 @@ def shortfall(goals, heldout: dict) -> dict[str, float]:
     if goals.delay_margin_min is not None:
         d = heldout["delay_margin"]
         out["delay_margin_min"] = d["failure_hi"] - d["failure_level"]
-    return out
-
-
-def theorem_beside(cfg: Config, gains: dict[str, np.ndarray]) -> dict[str, dict]:
-    """Theorem 3.1's check for each gain set (the configured free constants and delta mode):
-    certified, the chain's smallest ratio (certified iff > 1) and the conditions that fail; on a
-    robot whose spec gives no h_bounds, certified None and why (the bounds are not computed)."""
-    why = theory_unavailable(robot_of(cfg))
-    if why is not None:
-        return {label: {"certified": None, "min_ratio": None, "failing": [], "note": why} for label in gains}
-    bounds = bounds_from_config(cfg)
-    c = constants_of(cfg)
-    out = {}
-    for label, k in gains.items():
-        r = evaluate(bounds, jnp.asarray(k, float), c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
-        ratios = np.asarray(r["ratios"])
-        out[label] = {
-            "certified": bool(r["certified"]),
-            "min_ratio": float(r["min_ratio"]),
-            "failing": [n for n, x in zip(CONDITION_NAMES, ratios) if not x > 1],
-            "ratios": dict(zip(CONDITION_NAMES, map(float, ratios))),
-            "mu": float(r["mu"]) if bool(r["certified"]) else None,
-        }
     return out

@@ -1,7 +1,8 @@
 """The tuner's config edge: ``tune.*`` (a :class:`~fjtune.config.schema.TuneConfig`) into the
 typed parts the library takes (:class:`.tuning.Tuning`), checked once, with errors that name
-the config's keys (``tune.lr``) where the library names its arguments (``optimiser.lr``).
-The rest of :mod:`fjtune.tune` never reads the config.
+the config's keys (``tune.lr``) where the library names its arguments (``optimiser.lr``); the
+training and held-out draws, the training runs' settings, the adversary and Theorem 3.1's
+verdicts of a configured experiment. The rest of :mod:`fjtune.tune` never reads the config.
 """
 
 from __future__ import annotations
@@ -9,12 +10,22 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
+from ..config import Config, robot_of, settings_from
 from ..config.schema import TuneConfig
 from ..errors import FjtuneError
-from ..sim.params import GAIN_NAMES
+from ..sim.montecarlo import draw
+from ..sim.params import GAIN_NAMES, SimParams, SimSettings
+from ..sim.problem import Problem
+from ..sim.uncertainty import box_from
+from ..theory import CONDITION_NAMES, bounds_from_config, evaluate, theory_unavailable
+from ..theory.certificate import constants_of
+from ..worst import worst_case
+from ..worst.case import validate as validate_worst
+from .adversary import Adversary
 from .goals import Goals
 from .loop import Optimiser
 from .objective import ERRORS, Objective
@@ -165,3 +176,91 @@ def goals_from(cfg: TuneConfig) -> Goals:
         delay_margin_min=None if v is None else float(v),
         margin=float(cfg.goal_margin),
     )
+
+
+def training_settings(c: Config) -> SimSettings:
+    """The simulation settings of the training runs: sim.*, with tune.t_end as the horizon."""
+    s = settings_from(c)
+    return s if c.tune.t_end is None else dataclasses.replace(s, t_end=float(c.tune.t_end))
+
+
+def training_and_heldout(c: Config, base: SimParams) -> tuple[SimParams, SimParams]:
+    """The Monte-Carlo draws of ``base`` the tuning trains on (ids 0 .. tune.train_seeds-1) and
+    those it is judged on (tune.heldout_seeds from tune.heldout_start: disjoint)."""
+    t = c.tune
+    train = draw(base, c.montecarlo, c.seed, np.arange(t.train_seeds))
+    held = draw(base, c.montecarlo, c.seed, np.arange(t.heldout_start, t.heldout_start + t.heldout_seeds))
+    return train, held
+
+
+def theorem_beside(cfg: Config, gains: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Theorem 3.1's check for each gain set (the configured free constants and delta mode):
+    certified, the chain's smallest ratio (certified iff > 1) and the conditions that fail; on a
+    robot whose spec gives no h_bounds, certified None and why (the bounds are not computed)."""
+    why = theory_unavailable(robot_of(cfg))
+    if why is not None:
+        return {label: {"certified": None, "min_ratio": None, "failing": [], "note": why} for label in gains}
+    bounds = bounds_from_config(cfg)
+    c = constants_of(cfg)
+    out = {}
+    for label, k in gains.items():
+        r = evaluate(bounds, jnp.asarray(k, float), c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
+        ratios = np.asarray(r["ratios"])
+        out[label] = {
+            "certified": bool(r["certified"]),
+            "min_ratio": float(r["min_ratio"]),
+            "failing": [n for n, x in zip(CONDITION_NAMES, ratios) if not x > 1],
+            "ratios": dict(zip(CONDITION_NAMES, map(float, ratios))),
+            "mu": float(r["mu"]) if bool(r["certified"]) else None,
+        }
+    return out
+
+
+def check_adversary(cfg: Config, problem: Problem) -> None:
+    """tune.adversary_* and the worst.* keys the adversary uses (FjtuneError on bad input)."""
+    t = cfg.tune
+    for key in ("adversary_every", "adversary_iterations"):
+        v = getattr(t, key)
+        if not (isinstance(v, int) and v >= 1):
+            raise FjtuneError(f"tune.{key}", v, "must be an integer >= 1")
+    validate_worst(cfg, problem)
+
+
+def adversary_from(cfg: Config, problem: Problem, settings: SimSettings) -> Adversary | None:
+    """The adversary of ``tune.adversary`` (None when off)."""
+    if not cfg.tune.adversary:
+        return None
+    w, t = cfg.worst, cfg.tune
+    return Adversary(
+        problem.robot,
+        problem.controller,
+        settings,
+        problem.params,
+        box_from(problem.robot, problem.params, cfg.montecarlo),
+        w.measure,
+        t.adversary_every,
+        t.adversary_iterations,
+        w.starts,
+        w.directions,
+        w.step,
+        w.fd_step,
+        w.power,
+        float(w.save_every),
+        cfg.seed,
+    )
+
+
+def worst_cases(cfg: Config, problem: Problem, designs: dict[str, np.ndarray]) -> dict[str, dict]:
+    """The worst case searched against each design's gains (the held-out record's): its
+    measures, where it came from and the Monte-Carlo maximum of the first batch."""
+    out = {}
+    for label, gains in designs.items():
+        wc = worst_case(cfg, problem, gains=np.asarray(gains, float), compare=False)
+        out[label] = {
+            "measures": wc.metrics,
+            "source": wc.source,
+            "numbers": wc.numbers,
+            "first_batch_max": wc.montecarlo["first_batch"]["max"],
+            "compute": wc.compute,
+        }
+    return out

@@ -32,8 +32,6 @@ from ..study.margin import draws_to_decide
 from ..study.statements import counts_decision
 from ..study.tables import csv_text
 from ..tune import TrainingObjective, TuneStep, gains_text, tune
-from ..tune.adversary import adversary_from, worst_cases
-from ..tune.adversary import check as check_adversary
 from ..tune.adversary import summary as adversary_summary
 from ..tune.baseline import random_search
 from ..tune.evaluation import (
@@ -43,11 +41,17 @@ from ..tune.evaluation import (
     goals_met,
     heldout_runs,
     shortfall,
+)
+from ..tune.from_config import (
+    adversary_from,
+    check_adversary,
+    space_from,
     theorem_beside,
     training_and_heldout,
     training_settings,
+    tuning_from,
+    worst_cases,
 )
-from ..tune.from_config import space_from, tuning_from
 from ..tune.stabilise import abscissae, stabilise
 
 MODES = ("tune", "evaluate")
