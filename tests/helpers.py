@@ -1,5 +1,6 @@
 """Shared test helpers: configs as the CLI composes them, the references, running the CLI."""
 
+import contextlib
 import json
 import os
 import re
@@ -121,3 +122,28 @@ def step_arithmetic(hlo: str) -> int:
         return total
 
     return count(bodies[0])
+
+
+_COMPILE_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "traces",
+    "/jax/core/compile/backend_compile_duration": "compiles",
+}
+
+
+@contextlib.contextmanager
+def compile_events():
+    """{"traces": n, "compiles": n}: the traces and XLA compiles JAX reports inside the block
+    (its public monitoring events; a program loaded from the persistent cache is no compile)."""
+    import jax
+
+    counts = {"traces": 0, "compiles": 0}
+
+    def listen(name, secs, **kwargs):
+        if name in _COMPILE_EVENTS:
+            counts[_COMPILE_EVENTS[name]] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield counts
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)

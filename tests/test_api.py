@@ -28,7 +28,7 @@ from fjtune.sim.params import GAIN_NAMES, broadcast
 from fjtune.study.grid import grid_from
 from fjtune.study.samples import sample_params
 
-from helpers import REPO, run_cli
+from helpers import REPO, compile_events, run_cli
 
 SHORT = "sim.t_end=0.2"
 PAPER_TWO_LINK = np.array([2.0, 10.0, 20.0, 30.0, 40.0, 60.0])
@@ -402,7 +402,12 @@ def test_programs_are_released_when_the_process_nears_the_map_limit():
     assert 0 < share < 1  # Linux: /proc/self/maps against vm.max_map_count
     f = jax.jit(lambda x: jnp.sin(x) * 2)
     y = np.asarray(f(jnp.arange(3.0)))
-    assert f._cache_size() == 1
-    assert not release_programs_if_crowded(share=1.0) and f._cache_size() == 1
-    assert release_programs_if_crowded(share=0.0) and f._cache_size() == 0
-    np.testing.assert_array_equal(np.asarray(f(jnp.arange(3.0))), y)
+    assert not release_programs_if_crowded(share=1.0)
+    with compile_events() as kept:
+        f(jnp.arange(3.0))
+    assert kept == {"traces": 0, "compiles": 0}  # still loaded
+    assert release_programs_if_crowded(share=0.0)
+    with compile_events() as dropped:
+        again = np.asarray(f(jnp.arange(3.0)))
+    assert dropped["traces"] >= 1  # traced (and compiled or loaded from the disk cache) again
+    np.testing.assert_array_equal(again, y)

@@ -26,7 +26,7 @@ from fjtune.tune.objective import Objective, cost, cvar, member_costs, value_and
 from fjtune.tune.sensitivity import sensitivity_fn
 from fjtune.tune.transforms import GoalsAt, augmented_lagrangian, finite_value_only, onto_linearized_goals
 
-from helpers import loop_copies, step_arithmetic
+from helpers import compile_events, loop_copies, step_arithmetic
 
 SHORT = ["+experiment=two_link", "sim.t_end=1", "sim.progress=false"]
 TRAIN = 4
@@ -125,15 +125,12 @@ def test_a_new_theta_reuses_the_compiled_sensitivities(gradient, measure_fd):
     """Only theta changes from one evaluation to the next: no trace and no compile per call (a
     fresh closure as a static argument had made each evaluation trace, lower and fetch its
     program again)."""
-    from fjtune.tune import sensitivity
-
     make, theta, _, _ = measure_fd
     fn = make(gradient)
-    count = {"sensitivity": sensitivity._tangent_run.compiled, "jacfwd": sensitivity._by_jacfwd._cache_size}[gradient]
     first = fn(theta)
-    size = count()
-    second = fn(theta + 0.01)
-    assert count() == size
+    with compile_events() as events:
+        second = fn(theta + 0.01)
+    assert events == {"traces": 0, "compiles": 0}
     assert np.all(np.isfinite(second.d_rms_error)) and not np.array_equal(first.d_rms_error, second.d_rms_error)
 
 
