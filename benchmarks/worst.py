@@ -30,7 +30,7 @@ import numpy as np
 
 def worst_part(args) -> None:
     import fjtune
-    from fjtune.worst import worst_case
+    from fjtune.worst.from_config import worst_case_of
 
     overrides = [
         f"sim.t_end={args.t_end}",
@@ -46,7 +46,7 @@ def worst_part(args) -> None:
     p = fjtune.config.problem_from(cfg)
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        wc = worst_case(cfg, p)
+        wc = worst_case_of(cfg, p)
         wall = time.perf_counter() - t0
     m, mc = wc.metrics, wc.montecarlo
     c, s = wc.compute, wc.seconds

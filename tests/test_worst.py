@@ -21,7 +21,7 @@ from fjtune import FjtuneError
 from fjtune.cli import main
 from fjtune.sim.montecarlo import draw
 from fjtune.sim.uncertainty import box_from, check_valid
-from fjtune.worst import worst_case
+from fjtune.worst import Search, worst_case
 from fjtune.worst.probe import Probe
 from fjtune.worst.search import iterations_for
 
@@ -131,23 +131,32 @@ def test_directional_derivatives_agree_by_jvp_forward_and_central_differences(pr
 def test_the_search_finds_the_brute_force_maximum_of_a_one_dimensional_box():
     """The initial offset alone (31-point scan): the peak torque is largest at one end, with a
     lower local maximum at the other; starts from the worst draws reach the global one."""
-    c = config(
-        *ONE_D,
-        "worst.measure=peak_torque",
-        "worst.budget=40",
-        "worst.first_batch=8",
-        "worst.starts=4",
-        "worst.directions=1",
-    )
+    c = config(*ONE_D)
     p = fjtune.config.problem_from(c)
     box = box_from(p.robot, p.params, c.montecarlo)
     assert box.names == ("init_offset[0]",)
     scan = fjtune.simulate(p, box.members(p.params, jnp.linspace(0.0, 1.0, 31)[:, None]), step=p.step).metrics
-    wc = worst_case(c, p, compare=False)
+    # the library takes the search and the ranges as objects (the worst verb builds them from worst.*)
+    search = Search(measure="peak_torque", budget=40, first_batch=8, starts=4, directions=1, compare=False)
+    wc = worst_case(p, search, c.montecarlo, seed=c.seed)
     assert wc.metrics["peak_torque"] >= np.max(scan["peak_torque"]) * (1 - 1e-6)
     assert wc.metrics["peak_torque"] >= wc.montecarlo["first_batch"]["max"]
     spent = sum(wc.compute[k] for k in ("first_batch", "ascent", "final"))
     assert spent <= 40 and wc.compute["ascent"] == iterations_for(40, 8, 4, 1) * 4 * 2
+
+
+def test_a_search_is_checked_when_built_and_the_command_line_names_its_keys(tmp_path, capsys):
+    """Search(...) refuses a bad field by its name; the worst verb says the config's key."""
+    with pytest.raises(FjtuneError) as e:
+        Search(step=2.0)
+    assert e.value.key == "search.step"
+    with pytest.raises(FjtuneError) as e:
+        Search(budget=10, first_batch=8, starts=4, directions=1)
+    assert e.value.key == "search.budget"
+    out = tmp_path / "run"
+    assert_refused(
+        ["worst", "+experiment=single_link", "worst.step=2", f"hydra.run.dir={out}"], "worst.step=2", tmp_path, capsys
+    )
 
 
 def test_the_verb_writes_the_worst_plant_and_it_replays(tmp_path, monkeypatch):

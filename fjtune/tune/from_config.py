@@ -23,8 +23,8 @@ from ..sim.problem import Problem
 from ..sim.uncertainty import box_from
 from ..theory import CONDITION_NAMES, bounds_from_config, evaluate, theory_unavailable
 from ..theory.certificate import constants_of
-from ..worst import worst_case
-from ..worst.case import validate as validate_worst
+from ..worst.from_config import validate as validate_worst
+from ..worst.from_config import worst_case_of
 from .adversary import Adversary
 from .goals import Goals
 from .loop import Optimiser
@@ -255,7 +255,7 @@ def worst_cases(cfg: Config, problem: Problem, designs: dict[str, np.ndarray]) -
     measures, where it came from and the Monte-Carlo maximum of the first batch."""
     out = {}
     for label, gains in designs.items():
-        wc = worst_case(cfg, problem, gains=np.asarray(gains, float), compare=False)
+        wc = worst_case_of(cfg, problem, gains=np.asarray(gains, float), compare=False)
         out[label] = {
             "measures": wc.metrics,
             "source": wc.source,

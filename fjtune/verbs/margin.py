@@ -41,8 +41,8 @@ from ..study.margin import (
 from ..study.statements import check as check_statements
 from ..study.tables import bands
 from ..study.timing import measured
-from ..worst import replay_overrides, worst_case
-from ..worst.case import validate as validate_worst
+from ..worst.from_config import replay_overrides, worst_case_of
+from ..worst.from_config import validate as validate_worst
 from .worst import WORST_SKIP
 
 READ_FROM_PLANT = ("plant.tau1", "plant.tau2")  # replay_overrides writes these (and differing gains) itself
@@ -129,7 +129,7 @@ def worst_at(cfg: Config, m: Margin, f: float) -> dict:
         cfg.sim.tau_max or 0.0,
     )
     c = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, tau_max=longest))
-    wc = worst_case(c, dataclasses.replace(problem, params=base), compare=False)
+    wc = worst_case_of(c, dataclasses.replace(problem, params=base), compare=False)
     failed = wc.metrics["status"] != "ok"
     return {
         "factor": f,

@@ -27,8 +27,8 @@ from ..provenance import versions
 from ..report.worst_figures import search_progress
 from ..sim.params import GAIN_NAMES
 from ..study.timing import measured
-from ..worst import replay_overrides, worst_case
-from ..worst.case import validate as validate_search
+from ..worst.from_config import replay_overrides, worst_case_of
+from ..worst.from_config import validate as validate_search
 
 
 def validate(cfg: Config) -> None:
@@ -108,7 +108,7 @@ def main(cfg: Config, outdir: Path) -> dict:
     problem = problem_from(cfg)
     timings: dict = {}
     with measured(timings, "total_s", "compile_s"):
-        wc = worst_case(cfg, problem, progress=cfg.sim.progress)
+        wc = worst_case_of(cfg, problem, progress=cfg.sim.progress)
     record = record_of(cfg, wc, timings)
     write_json(outdir / "worst.json", record)
     spent = sum(wc.compute[k] for k in ("first_batch", "ascent", "final"))

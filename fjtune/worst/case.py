@@ -1,5 +1,6 @@
-"""The worst case of one configured closed loop, beside the Monte-Carlo maximum of the same budget
-(the library half of ``python -m fjtune worst``, and of ``tune.adversary``'s held-out check).
+"""The worst case of one closed loop over the box of its Monte-Carlo ranges, beside the
+Monte-Carlo maximum of the same budget (the library half of ``python -m fjtune worst``, and of
+``tune.adversary``'s held-out check; :mod:`.from_config` builds its parts from ``worst.*``).
 
 1. A first batch of Monte-Carlo draws (ids 0 .. first_batch-1 of ``seed``: the sweep's and
    tune's draws) is simulated with the configured step control and verification.
@@ -12,8 +13,9 @@
 4. With ``worst.compare``, draws first_batch .. budget-1 complete a Monte-Carlo batch of the
    whole budget: its maximum is the figure the search is measured against.
 
-The worst plant replays with ``simulate`` from overrides alone (:func:`replay_overrides`): every
-number of it is a config key (``plant.pert_amp`` ..., ``init.q1``, ``plant.tau1``/``tau2``).
+The worst plant replays with ``simulate`` from overrides alone
+(:func:`.from_config.replay_overrides`): every number of it is a config key (``plant.pert_amp``
+..., ``init.q1``, ``plant.tau1``/``tau2``).
 """
 
 from __future__ import annotations
@@ -27,15 +29,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float
 
-from ..config import Config, auto_step, delay_bounds, gains_of, step_control_from
 from ..errors import FjtuneError
 from ..sim.metrics import METRIC_NAMES
-from ..sim.montecarlo import draw
-from ..sim.params import GAIN_NAMES, SimParams, SimSettings
+from ..sim.montecarlo import Ranges, draw
+from ..sim.params import SimParams, SimSettings, StepControl
 from ..sim.problem import Problem
 from ..sim.simulate import simulate
 from ..sim.status import Status
-from ..sim.uncertainty import box_from, check_valid
+from ..sim.uncertainty import box_from
 from .measures import check_measure
 from .probe import GRADIENTS, Probe
 from .search import Ascent, ascend, check_budget, running_max, worst_draws, worst_of
@@ -44,43 +45,53 @@ REPORTED = (*METRIC_NAMES, "status", "dt", "verified", "step_margin")  # of the 
 FAILED_CANDIDATES = 4  # plants that failed during the ascent, simulated again at most (as the budget allows)
 
 
-def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
-    """Every worst.* value, and the box: its ranges (``fjtune.config.validate`` checked lo <= hi)
-    and the model's validity over it; returns the ascent's iterations. FjtuneError on bad input."""
-    w = cfg.worst
-    check_measure(w.measure, f"{key}.measure")
-    if w.gradient not in GRADIENTS:
-        raise FjtuneError(f"{key}.gradient", w.gradient, f"must be one of {', '.join(GRADIENTS)}")
-    for name in ("step", "fd_step"):
-        v = getattr(w, name)
-        if not (isinstance(v, (int, float)) and 0 < v <= 1):
-            raise FjtuneError(f"{key}.{name}", v, "must be in (0, 1] (box units: the box is [0, 1]^d)")
-    if not (isinstance(w.power, int) and w.power >= 2):
-        raise FjtuneError(f"{key}.power", w.power, "must be an integer >= 2")
-    grid = cfg.sim.save_every if auto_step(cfg) else cfg.sim.dt  # every step of the search divides it
-    if not (
-        isinstance(w.save_every, (int, float))
-        and w.save_every > 0
-        and w.save_every <= cfg.sim.t_end
-        and abs(w.save_every / grid - round(w.save_every / grid)) < 1e-6 * max(1.0, w.save_every / grid)
-    ):
-        raise FjtuneError(
-            f"{key}.save_every",
-            w.save_every,
-            f"must be a multiple of {grid:g} s (sim.save_every with sim.dt=auto, else sim.dt) and at most sim.t_end",
-        )
-    iterations = check_budget(w.budget, w.first_batch, w.starts, w.directions, key)
-    check_valid(problem.robot, problem.params, cfg.montecarlo)
-    if not box_from(problem.robot, problem.params, cfg.montecarlo).size:
-        raise FjtuneError("montecarlo", "ranges", "leave nothing uncertain: every range is a point (widen one)")
-    return iterations
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """How the worst case is searched, checked when built (FjtuneError naming ``search.FIELD``):
+    the ``measure`` maximised; the compute ``budget`` in forward runs of one member, of which the
+    ``first_batch`` of Monte-Carlo draws seeds the ascent from its worst ``starts``, with
+    ``directions`` random directions per start and iteration; the initial ``step`` and the
+    forward-difference ``fd_step`` in box units; the ``power`` of the ultimate bound's smooth
+    stand-in on the time grid ``save_every``; the directional ``gradient`` (``fd`` or ``jvp``);
+    and with ``compare``, the Monte-Carlo maximum of the whole budget beside it."""
+
+    measure: str = "ultimate_bound"
+    budget: int = 1000
+    first_batch: int = 256
+    starts: int = 4
+    directions: int = 7
+    step: float = 0.25
+    fd_step: float = 1e-4
+    power: int = 16
+    save_every: float = 0.01
+    gradient: str = "fd"
+    compare: bool = True
+
+    def __post_init__(self):
+        check_measure(self.measure, "search.measure")
+        if self.gradient not in GRADIENTS:
+            raise FjtuneError("search.gradient", self.gradient, f"must be one of {', '.join(GRADIENTS)}")
+        for name in ("step", "fd_step"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v <= 1):
+                raise FjtuneError(f"search.{name}", v, "must be in (0, 1] (box units: the box is [0, 1]^d)")
+        if not (isinstance(self.power, int) and self.power >= 2):
+            raise FjtuneError("search.power", self.power, "must be an integer >= 2")
+        if not (isinstance(self.save_every, (int, float)) and self.save_every > 0):
+            raise FjtuneError("search.save_every", self.save_every, "must be a number > 0 (seconds)")
+        self.iterations  # noqa: B018  # raises unless the budget pays for one iteration
+
+    @property
+    def iterations(self) -> int:
+        """The ascent's iterations the budget pays for."""
+        return check_budget(self.budget, self.first_batch, self.starts, self.directions, "search")
 
 
-def search_settings(cfg: Config, problem: Problem) -> SimSettings:
-    """The problem's settings with a delay buffer that holds every delay of the box."""
-    if cfg.sim.tau_max is not None:
-        return problem.settings
-    return dataclasses.replace(problem.settings, tau_max=max(delay_bounds(cfg, drawn=True)))
+def with_box_delays(settings: SimSettings, base: SimParams, ranges: Ranges) -> SimSettings:
+    """``settings`` with a delay buffer that holds every delay of the box."""
+    tops = [float(max(r)) for r in (ranges.tau1, ranges.tau2) if r is not None]
+    longest = max([float(np.max(np.asarray(base.plant.tau))), *tops])
+    return dataclasses.replace(settings, tau_max=max(settings.tau_max or 0.0, longest))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,19 +116,26 @@ def _measures(res, i: int) -> dict:
 
 
 def worst_case(
-    cfg: Config,
     problem: Problem,
+    search: Search,
+    ranges: Ranges,
     *,
+    seed: int = 0,
+    settings: SimSettings | None = None,
+    step: StepControl | None = None,
+    memory_budget_mb: float = 2048.0,
     gains: Float[np.ndarray, "6"] | None = None,
     iterations: int | None = None,
     compare: bool | None = None,
     progress: bool = False,
 ) -> WorstCase:
-    """The worst case of ``problem`` over its config's box (module docstring); ``gains``: other
-    gains than the problem's (tune's designs); ``iterations``: fewer ascent steps than the budget's."""
-    w = cfg.worst
-    budget_iterations = validate(cfg, problem)
-    iterations = budget_iterations if iterations is None else iterations
+    """The worst case of ``problem``'s member over the box of the Monte-Carlo ``ranges``
+    (module docstring), its draws those of ``seed``. ``settings``: the runs' (default: the
+    problem's, with a delay buffer for the box's delays); ``step``: the step control (default:
+    the problem's, verified); ``gains``: other gains than the problem's (tune's designs);
+    ``iterations``: fewer ascent steps than the budget's; ``compare``: instead of the search's."""
+    w = search
+    iterations = w.iterations if iterations is None else iterations
     compare = w.compare if compare is None else compare
     robot, controller = problem.robot, problem.controller
     base = (
@@ -125,20 +143,20 @@ def worst_case(
         if gains is None
         else problem.params.replace(gains=jnp.asarray(gains, problem.params.gains.dtype))
     )
-    settings = search_settings(cfg, problem)
-    step = step_control_from(cfg, verify_default=True)
+    settings = with_box_delays(problem.settings, base, ranges) if settings is None else settings
+    step = dataclasses.replace(problem.step, verify=True) if step is None else step
     run = lambda batch: simulate(
         robot,
         batch,
         controller=controller,
         settings=settings,
         step=step,
-        memory_budget_mb=cfg.sim.memory_budget_mb,
+        memory_budget_mb=memory_budget_mb,
         dtype=problem.dtype,
     )
-    box = box_from(robot, base, cfg.montecarlo)
+    box = box_from(robot, base, ranges)
     seconds, t0 = {}, time.perf_counter()
-    first = draw(base, cfg.montecarlo, cfg.seed, np.arange(w.first_batch))
+    first = draw(base, ranges, seed, np.arange(w.first_batch))
     res0 = run(first)
     seconds["first_batch"] = time.perf_counter() - t0
     true0, status0 = res0.metrics[w.measure], res0.metrics["status"]
@@ -161,7 +179,7 @@ def worst_case(
             box,
             w.measure,
             w.power,
-            cfg.sim.memory_budget_mb,
+            memory_budget_mb,
         )
         t0 = time.perf_counter()
         ascent = ascend(
@@ -172,7 +190,7 @@ def worst_case(
             step=w.step,
             fd_step=w.fd_step,
             gradient=w.gradient,
-            seed=cfg.seed,
+            seed=seed,
             progress=progress,
         )
         seconds["ascent"] = time.perf_counter() - t0
@@ -200,11 +218,7 @@ def worst_case(
     }
     if compare:
         t0 = time.perf_counter()
-        rest = (
-            run(draw(base, cfg.montecarlo, cfg.seed, np.arange(w.first_batch, w.budget)))
-            if w.budget > w.first_batch
-            else None
-        )
+        rest = run(draw(base, ranges, seed, np.arange(w.first_batch, w.budget))) if w.budget > w.first_batch else None
         seconds["compare"] = time.perf_counter() - t0 + seconds["first_batch"]
         true = np.concatenate([true0, rest.metrics[w.measure]]) if rest else true0
         status = np.concatenate([status0, rest.metrics["status"]]) if rest else status0
@@ -235,22 +249,3 @@ def _max(true, status) -> float:
         return float("inf")
     ok = Status.is_ok(status)
     return float(np.max(np.asarray(true)[ok])) if ok.any() else float("nan")
-
-
-def replay_overrides(cfg: Config, params: SimParams) -> list[str]:
-    """The overrides with which ``simulate +experiment=NAME`` simulates ``params`` (one member of
-    the config's experiment): every perturbation number, the coefficients, q1(0), the delays,
-    and the gains where they are not the config's; the step control verifies as the search's
-    final runs did (``sim.verify=true``)."""
-    n = len(np.asarray(params.x0)) // 4
-    pl = params.plant
-    listed = lambda v: "[" + ",".join(repr(float(x)) for x in np.asarray(v).reshape(-1)) + "]"
-    out = [f"plant.{k}={listed(getattr(pl, k))}" for k in ("pert_amp", "pert_freq", "pert_phase", "dist_coef")]
-    out += [
-        f"init.q1={listed(np.asarray(params.x0)[:n])}",
-        f"plant.tau1={float(pl.tau[0])!r}",
-        f"plant.tau2={float(pl.tau[1])!r}",
-    ]
-    if not np.array_equal(np.asarray(params.gains, float), gains_of(cfg)):
-        out += [f"gains.{g}={float(v)!r}" for g, v in zip(GAIN_NAMES, np.asarray(params.gains))] + ["gains.scale=1"]
-    return out + ["sim.verify=true"]
