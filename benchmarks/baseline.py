@@ -73,7 +73,7 @@ t0 = time.perf_counter(); res = simulate(robot, bp, controller=controller, setti
 import resource
 print(json.dumps({{"run_s": run, "compile_s": first - run, "steps_per_s": B * settings.n_steps / run,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "rms_error": np.asarray(res.metrics["rms_error"]).tolist()[:4]}}))
+                  "rms_error": np.asarray(res.metrics.rms_error).tolist()[:4]}}))
 """
 
 

@@ -105,9 +105,9 @@ def _reach(a, limit: float, base: dict) -> dict:
     m = fjtune.simulate(problem, batch).metrics
     wall = time.perf_counter() - t0
     shape = (len(designs), D)
-    ok = fjtune.Status.is_ok(np.asarray(m["status"]).reshape(shape)).all(axis=1)
-    err = np.where(ok, np.asarray(m["rms_error"]).reshape(shape).mean(axis=1), np.inf)
-    peak = np.where(ok, np.asarray(m["peak_torque"]).reshape(shape).max(axis=1), np.inf)
+    ok = fjtune.Status.is_ok(np.asarray(m.status).reshape(shape)).all(axis=1)
+    err = np.where(ok, np.asarray(m.rms_error).reshape(shape).mean(axis=1), np.inf)
+    peak = np.where(ok, np.asarray(m.peak_torque).reshape(shape).max(axis=1), np.inf)
     ratio = base["rms_error"] / err
     print(
         f"\nreach: {len(designs)} designs around the tuned one (spread 0.3 and 0.8 in log gain), each on "

@@ -70,13 +70,13 @@ def main() -> None:
     finally:
         shard.placements = real
     m = out["side by side"]
-    steps = {float(d): int(np.sum(m["dt"] == d)) for d in np.unique(m["dt"])}
+    steps = {float(d): int(np.sum(m.dt == d)) for d in np.unique(m.dt)}
     print(
         "steps (members):",
         ", ".join(f"{d:.3g} s ({n})" for d, n in steps.items()),
-        f"; re-run by verification: {int(np.sum(m['verified']))}",
+        f"; re-run by verification: {int(np.sum(m.verified))}",
     )
-    same = all(np.array_equal(out["side by side"][k], out["split"][k], equal_nan=True) for k in m)
+    same = all(np.array_equal(v, out["split"].column(k), equal_nan=True) for k, v in m.as_dict().items())
     for w, t in times.items():
         print(f"{w:>14}: {np.median(t):7.2f} s (median of {len(t)}; {' '.join(f'{x:.2f}' for x in t)})")
     print(

@@ -65,14 +65,15 @@ def main() -> None:
                 res[name] = f()
                 times[name].append(time.perf_counter() - t0)
         m64, m32 = res["f64"].metrics, res["f32"].metrics
-        steps = float(np.sum(a.t_end / m64["dt"]))  # every member's steps at its own step
+        steps = float(np.sum(a.t_end / m64.dt))  # every member's steps at its own step
         rate = {name: [steps / t for t in ts] for name, ts in times.items()}
-        ok = fjtune.Status.is_ok(m64["status"]) & fjtune.Status.is_ok(m32["status"])
-        differ = int(np.sum(m64["status"] != m32["status"]))
-        d_rms = np.abs(m64["rms_error"] - m32["rms_error"])[ok]
-        rel = lambda k: float(np.max(np.abs(m64[k] - m32[k])[ok] / np.abs(m64[k][ok]))) if ok.any() else float("nan")  # noqa: B023 called within the iteration
+        ok = fjtune.Status.is_ok(m64.status) & fjtune.Status.is_ok(m32.status)
+        differ = int(np.sum(m64.status != m32.status))
+        d_rms = np.abs(m64.rms_error - m32.rms_error)[ok]
+        a64, a32 = m64.as_dict(), m32.as_dict()
+        rel = lambda k: float(np.max(np.abs(a64[k] - a32[k])[ok] / np.abs(a64[k][ok]))) if ok.any() else float("nan")  # noqa: B023 called within the iteration
         fmt = lambda xs: "/".join(f"{x:.3g}" for x in xs)
-        dts = sorted(set(np.round(m64["dt"], 12)))
+        dts = sorted(set(np.round(m64.dt, 12)))
         print(
             f"{scale:>6g} {fmt(dts[:2]):>9} {fmt(rate['f64']):>12} {fmt(rate['f32']):>12} "
             f"{np.median(rate['f32']) / np.median(rate['f64']):>7.2f}x {differ:>8d} of {a.members:<5d} "

@@ -99,7 +99,7 @@ def engine(batch: int, t_end: float, dtype: str, members: str, name: str = "two_
         "compile_s": first - run,
         "steps_per_s": steps / run,
         "peak_rss_mb": _peak_rss_mb(),
-        "ok": int(fjtune.Status.is_ok(res.metrics["status"]).sum()),
+        "ok": int(fjtune.Status.is_ok(res.metrics.status).sum()),
         "load": os.getloadavg()[0],
     }
 

@@ -63,14 +63,14 @@ def main() -> None:
     for label, (name, ov) in ROWS.items() if 1 in a.parts else ():
         p = fjtune.load(name, *ov, f"sim.t_end={a.t_end}")
         auto = simulate(p, step=dataclasses.replace(p.step, auto=True, verify=True)).metrics
-        fine_dt = float(auto["dt"][0]) / 16
+        fine_dt = float(auto.dt[0]) / 16
         fine = simulate(p, settings=dataclasses.replace(p.settings, dt=fine_dt), step=StepControl(auto=False)).metrics
         fixed = simulate(p, step=StepControl(auto=False)).metrics
-        rel = abs(auto["ultimate_bound"][0] / fine["ultimate_bound"][0] - 1)
+        rel = abs(auto.ultimate_bound[0] / fine.ultimate_bound[0] - 1)
         print(
-            f"{label:<32}{Status(int(auto['status'][0])).label:>12}{auto['ultimate_bound'][0]:>12.4g}"
-            f"{auto['dt'][0]:>10.3g}{auto['step_margin'][0]:>8.2f}{fine['ultimate_bound'][0]:>18.4g}{rel:>10.2g}"
-            f"{Status(int(fixed['status'][0])).label:>12}{fixed['step_margin'][0]:>8.2f}",
+            f"{label:<32}{Status(int(auto.status[0])).label:>12}{auto.ultimate_bound[0]:>12.4g}"
+            f"{auto.dt[0]:>10.3g}{auto.step_margin[0]:>8.2f}{fine.ultimate_bound[0]:>18.4g}{rel:>10.2g}"
+            f"{Status(int(fixed.status[0])).label:>12}{fixed.step_margin[0]:>8.2f}",
             flush=True,
         )
     print(f"\n{'case':<22}{'max |q1 - ref|':>16}{'auto dt':>10}{'auto s':>8}{'fixed 1ms s':>13}")
@@ -88,7 +88,7 @@ def main() -> None:
         q1 = res.trajectories["q1"][0]
         idx = np.rint(ref["t"] / p.settings.save_every).astype(int)
         err = np.abs(q1[idx] - ref["q1"].reshape(len(idx), -1)).max()
-        print(f"{name:<22}{err:>16.3g}{res.metrics['dt'][0]:>10.3g}{t_auto:>8.2f}{t_fixed:>13.2f}", flush=True)
+        print(f"{name:<22}{err:>16.3g}{res.metrics.dt[0]:>10.3g}{t_auto:>8.2f}{t_fixed:>13.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 with time delays, as a batched JAX simulation for sweeps, Theorem 3.1 checks and tuning.
 
     problem = fjtune.load("two_link", "gains.scale=2")     # as python -m fjtune composes it
-    res = fjtune.simulate(problem, problem.batch(64))        # metrics as numpy arrays
+    res = fjtune.simulate(problem, problem.batch(64))        # res.metrics: a fjtune.Metrics of numpy arrays
 
 Importing fjtune changes nothing in the process: no environment variable, no JAX option.
 ``fjtune.configure()`` sets up what the command line runs with (one XLA CPU device per core,
@@ -15,7 +15,7 @@ from .config import Config, load
 from .errors import FjtuneError
 from .model import Plant, PlantParams, Reference, Robot, load_robot, shipped_robots
 from .runtime import configure
-from .sim.metrics import summarize
+from .sim.metrics import Metrics, summarize
 from .sim.params import GAIN_NAMES, SimParams, SimSettings, broadcast, stack
 from .sim.problem import Problem
 from .sim.simulate import SimResult, simulate
@@ -26,6 +26,7 @@ __all__ = [
     "Problem",
     "simulate",
     "SimResult",
+    "Metrics",
     "configure",
     "Status",
     "Config",

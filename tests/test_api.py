@@ -150,9 +150,9 @@ def test_simulate_a_problem_is_simulate_of_its_parts(problem):
     parts = fjtune.simulate(
         problem.robot, broadcast(problem.params, 1), controller=problem.controller, settings=problem.settings
     )
-    assert res.metrics["rms_error"].shape == (1,) and Status.is_ok(res.metrics["status"]).all()
+    assert res.metrics.rms_error.shape == (1,) and Status.is_ok(res.metrics.status).all()
     for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque", "status", "t_final"):
-        np.testing.assert_array_equal(res.metrics[k], parts.metrics[k], err_msg=k)
+        np.testing.assert_array_equal(res.metrics.column(k), parts.metrics.column(k), err_msg=k)
 
 
 def test_the_readmes_python_example_runs_and_its_gain_scale_is_gains_scale():
@@ -167,24 +167,44 @@ def test_the_readmes_python_example_runs_and_its_gain_scale_is_gains_scale():
     exec(code.replace('"sim.t_end=10"', f'"{SHORT}"'), scope)
     res = scope["res"]
     for key in ("ultimate_bound", "rms_error", "dt", "step_margin", "status"):
-        assert isinstance(res.metrics[key], np.ndarray) and res.metrics[key].shape == (512,), key
-    assert set(Status.labels(res.metrics["status"])) <= {"ok", "diverged", "non-finite", "unresolved"}
-    assert (res.metrics["dt"] > 0).all() and (res.metrics["dt"] <= scope["problem"].step.dt_max).all()
-    assert np.isfinite(res.metrics["step_margin"]).all()
+        assert isinstance(res.metrics.column(key), np.ndarray) and res.metrics.column(key).shape == (512,), key
+    assert set(Status.labels(res.metrics.status)) <= {"ok", "diverged", "non-finite", "unresolved"}
+    assert (res.metrics.dt > 0).all() and (res.metrics.dt <= scope["problem"].step.dt_max).all()
+    assert np.isfinite(res.metrics.step_margin).all()
     for i, scale in ((0, "0.5"), (511, "2")):
         alone = fjtune.simulate(fjtune.load("two_link", SHORT, f"gains.scale={scale}"))
         for key in ("rms_error", "ultimate_bound", "peak_torque", "dt", "status"):
-            np.testing.assert_array_equal(res.metrics[key][i], alone.metrics[key][0], err_msg=(scale, key))
+            np.testing.assert_array_equal(
+                res.metrics.column(key)[i], alone.metrics.column(key)[0], err_msg=(scale, key)
+            )
 
 
 def test_simulate_keywords_override_the_problem(problem):
     shorter = dataclasses.replace(problem.settings, t_end=0.1)
     batch = problem.batch(2)
     res = fjtune.simulate(problem, batch.replace(gains=batch.gains * np.array([[1.0], [2.0]])), settings=shorter)
-    np.testing.assert_array_equal(res.metrics["t_final"], [0.1, 0.1])
-    assert res.metrics["rms_error"][0] != res.metrics["rms_error"][1]
+    np.testing.assert_array_equal(res.metrics.t_final, [0.1, 0.1])
+    assert res.metrics.rms_error[0] != res.metrics.rms_error[1]
     with pytest.raises(FjtuneError, match="params"):
         fjtune.simulate(problem.robot)
+
+
+def test_simulate_returns_its_measures_as_a_typed_record(problem):
+    """``SimResult.metrics`` is a frozen fjtune.Metrics, one (B,) array per field; its helpers
+    give the columns by name in field order, some members, and the ok mask."""
+    batch = problem.batch(3)
+    m = fjtune.simulate(problem, batch.replace(gains=batch.gains * np.array([[1.0], [2.0], [3.0]]))).metrics
+    assert isinstance(m, fjtune.Metrics)
+    names = [f.name for f in dataclasses.fields(fjtune.Metrics)]
+    assert list(m.as_dict()) == names and all(v.shape == (3,) for v in m.as_dict().values())
+    np.testing.assert_array_equal(m.ok, Status.is_ok(m.status))
+    some = m.take(np.array([2, 0]))
+    for k in names:
+        np.testing.assert_array_equal(some.column(k), m.column(k)[[2, 0]], err_msg=k)
+    with pytest.raises(KeyError, match="rms_eror"):
+        m.column("rms_eror")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.dt = m.dt
 
 
 def test_a_member_too_big_for_the_memory_budget_is_refused_before_the_run(problem):
@@ -195,7 +215,7 @@ def test_a_member_too_big_for_the_memory_budget_is_refused_before_the_run(proble
     with pytest.raises(FjtuneError, match=r"sim\.memory_budget_mb.*needs") as err:
         fjtune.simulate(problem, memory_budget_mb=need / 2)
     assert "\n" not in str(err.value)
-    assert Status.is_ok(fjtune.simulate(problem, memory_budget_mb=need * 2).metrics["status"]).all()
+    assert Status.is_ok(fjtune.simulate(problem, memory_budget_mb=need * 2).metrics.status).all()
 
 
 # ---- gains.scale wherever gains are read -------------------------------------------------------
@@ -290,7 +310,7 @@ def test_configure_runs_loops_whole_with_the_same_numbers():
         "rows, idx = engine._reference_rows(params)\n"
         "text = engine._run.full.lower(stepper, params, rows, idx, shared_delays=True).compile().as_text()\n"
         "print(json.dumps({'whole': 'xla_cpu_small_call' in text,"
-        " 'metrics': {k: np.asarray(v).tolist() for k, v in sorted(m.items())}}))"
+        " 'metrics': {k: np.asarray(v).tolist() for k, v in sorted(m.as_dict().items())}}))"
     )
     runs = {}
     for flag in ("1", "0"):
@@ -317,14 +337,14 @@ def test_load_and_simulate_compute_in_float64_without_configure(problem):
     """A library user who never configures: float64 numbers, JAX's x64 option left off."""
     code = (
         "import fjtune, jax; p = fjtune.load('two_link', 'sim.t_end=0.2'); r = fjtune.simulate(p)\n"
-        "print(p.params.gains.dtype, r.metrics['rms_error'].dtype, jax.config.jax_enable_x64, "
-        "repr(float(r.metrics['rms_error'][0])))"
+        "print(p.params.gains.dtype, r.metrics.rms_error.dtype, jax.config.jax_enable_x64, "
+        "repr(float(r.metrics.rms_error[0])))"
     )
     r = python(code)
     assert r.returncode == 0, r.stderr
     gains_dtype, rms_dtype, x64, rms = r.stdout.split()
     assert (gains_dtype, rms_dtype, x64) == ("float64", "float64", "False")
-    mine = float(fjtune.simulate(problem).metrics["rms_error"][0])
+    mine = float(fjtune.simulate(problem).metrics.rms_error[0])
     assert abs(float(rms) - mine) <= 1e-12 * mine  # float32 would be ~1e-7 off
 
 
@@ -372,7 +392,7 @@ def test_simulate_metrics_json_keeps_only_what_the_run_used(tmp_path):
         fjtune.load("two_link", SHORT, "gains.scale=2"),
         fjtune.load("two_link", SHORT, "gains.scale=2").batch(2 * jax.device_count()),
     )
-    assert m["rms_error"] == float(direct.metrics["rms_error"][0])
+    assert m["rms_error"] == float(direct.metrics.rms_error[0])
 
 
 def test_the_compilation_cache_is_locked_and_takes_a_directory_filled_without_the_lock(tmp_path):

@@ -67,19 +67,19 @@ TOLERANCES = {
 def test_five_cases_match_reference(experiment):
     ref = reference(CASES[experiment])
     res, settings = _run(experiment)
-    assert res.metrics["status"][0] == Status.OK
+    assert res.metrics.status[0] == Status.OK
     q1_tol, rms_rtol, ub_rtol, peak_rtol = TOLERANCES[experiment]
     err = _max_q1_error(res, settings, ref)
     m = ref["metrics"]
-    rel = lambda name, key: abs(float(res.metrics[name][0]) / m[key] - 1)
+    rel = lambda name, key: abs(float(res.metrics.column(name)[0]) / m[key] - 1)
     print(
         f"{experiment}: q1 {err:.3g} rad, rms_error {rel('rms_error', 'rms_e_10_20'):.2g}, ultimate_bound "
         f"{rel('ultimate_bound', 'ub_max_abs_e_10_20'):.2g}, peak_torque {rel('peak_torque', 'max_abs_u'):.2g}"
     )
     assert err < q1_tol
-    np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=rms_rtol, atol=0)
-    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=ub_rtol, atol=0)
-    np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=peak_rtol, atol=0)
+    np.testing.assert_allclose(res.metrics.rms_error[0], m["rms_e_10_20"], rtol=rms_rtol, atol=0)
+    np.testing.assert_allclose(res.metrics.ultimate_bound[0], m["ub_max_abs_e_10_20"], rtol=ub_rtol, atol=0)
+    np.testing.assert_allclose(res.metrics.peak_torque[0], m["max_abs_u"], rtol=peak_rtol, atol=0)
 
 
 def test_accurate_setting_dt_half_ms_matches_reference():
@@ -153,8 +153,8 @@ def _assert_same(a, b):
     # (With one member per device the compiled arithmetic used to differ: up to 1.7e-14 relative,
     # see shard.MIN_PER_DEVICE.)
     for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque"):
-        np.testing.assert_allclose(a[k], b[k], rtol=1e-13, atol=0, err_msg=k)
-    np.testing.assert_array_equal(a["status"], b["status"])
+        np.testing.assert_allclose(a.column(k), b.column(k), rtol=1e-13, atol=0, err_msg=k)
+    np.testing.assert_array_equal(a.status, b.status)
 
 
 def test_batch_equals_loop_of_single_runs_with_per_member_delays():
@@ -167,7 +167,7 @@ def test_batch_equals_loop_of_single_runs_with_per_member_delays():
         ]
     )
     _assert_same(batch, singles)
-    assert len(np.unique(batch["rms_error"])) == 4  # the members really differ
+    assert len(np.unique(batch.rms_error)) == 4  # the members really differ
 
 
 def test_diverging_member_is_flagged_and_others_unchanged():
@@ -179,11 +179,11 @@ def test_diverging_member_is_flagged_and_others_unchanged():
             {"scales": [0, 0, 0]},
         ]
     )
-    assert batch["status"][1] != Status.OK and np.all(batch["status"][[0, 2, 3]] == Status.OK)
+    assert batch.status[1] != Status.OK and np.all(batch.status[[0, 2, 3]] == Status.OK)
     _assert_same(batch, singles)
     stats = summarize(batch)
     assert stats["failures"] == 1 and np.isfinite(stats["rms_error_mean"])
-    assert np.isinf(batch["rms_error"][1])  # a failed member reports no number to average
+    assert np.isinf(batch.rms_error[1])  # a failed member reports no number to average
 
 
 def test_delay_off_the_grid_matches_finer_grid():
@@ -207,9 +207,9 @@ def test_float32_is_safe_for_the_measures():
     assert res.trajectories["q1"].dtype == np.float32
     assert _max_q1_error(res, settings, ref) < 4e-6  # measured 1.00e-6
     m = ref["metrics"]  # measured rel: 1.1e-6, 5.6e-6, 3.9e-6
-    np.testing.assert_allclose(res.metrics["rms_error"][0], m["rms_e_10_20"], rtol=5e-6, atol=0)
-    np.testing.assert_allclose(res.metrics["ultimate_bound"][0], m["ub_max_abs_e_10_20"], rtol=2.2e-5, atol=0)
-    np.testing.assert_allclose(res.metrics["peak_torque"][0], m["max_abs_u"], rtol=1.6e-5, atol=0)
+    np.testing.assert_allclose(res.metrics.rms_error[0], m["rms_e_10_20"], rtol=5e-6, atol=0)
+    np.testing.assert_allclose(res.metrics.ultimate_bound[0], m["ub_max_abs_e_10_20"], rtol=2.2e-5, atol=0)
+    np.testing.assert_allclose(res.metrics.peak_torque[0], m["max_abs_u"], rtol=1.6e-5, atol=0)
 
 
 def test_compiled_step_does_not_repeat_its_arithmetic():
@@ -296,7 +296,7 @@ def test_runs_of_other_lengths_windows_and_thresholds_share_one_program_and_meas
         n = q.n_steps
         window = np.arange(n + 1) * q.dt >= q.settle_time - 1e-9 * q.dt
         diverged = bool(np.any(x[1 : n + 1][window[1:]] > threshold))
-        m = {k: np.asarray(v)[0] for k, v in res.metrics.items()}
+        m = {k: np.asarray(v)[0] for k, v in res.metrics.as_dict().items()}
         assert (m["status"] == Status.DIVERGED) == diverged
         assert m["t_final"] == pytest.approx(t_end, rel=1e-15)
         if not diverged:

@@ -155,8 +155,8 @@ def test_smooth_coulomb_friction_converges_to_the_exact_stick_slip_solution(tmp_
     out = fjtune.simulate(problem, params, trajectories=True)
     # The step control sees the friction: at rest its slope Fc / width is a mode of rate
     # Fc / (m width), and RK4's real stability interval ends at -2.7852935634.
-    np.testing.assert_allclose(out.metrics["stable_step"], 2.7852935634 * MASS * np.array(WIDTHS) / FC, rtol=1e-6)
-    assert np.all(out.metrics["step_margin"] > 1)
+    np.testing.assert_allclose(out.metrics.stable_step, 2.7852935634 * MASS * np.array(WIDTHS) / FC, rtol=1e-6)
+    assert np.all(out.metrics.step_margin > 1)
     _, at = stick_slip(T_END)
     x_ref, v_ref = at(out.t)
     ex = np.max(np.abs(out.trajectories["q2"][:, :, 0] - x_ref), axis=1)

@@ -106,5 +106,5 @@ def test_integer_leaves_are_numbers_and_run(problem):
     are the same members as float ones."""
     b = problem.batch(2)
     as_int = b.replace(gains=np.asarray(b.gains).astype(np.int64))
-    got = fjtune.simulate(problem, as_int).metrics["rms_error"]
-    np.testing.assert_array_equal(got, fjtune.simulate(problem, b).metrics["rms_error"])
+    got = fjtune.simulate(problem, as_int).metrics.rms_error
+    np.testing.assert_array_equal(got, fjtune.simulate(problem, b).metrics.rms_error)

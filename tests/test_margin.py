@@ -196,7 +196,7 @@ def test_the_replayed_failing_plant_fails_with_simulate(verb_run):
     again = fjtune.load(EXPERIMENT, *replay["overrides"])
     assert float(again.params.plant.tau[0]) == pytest.approx(rec["margin"]["fails"] * BASE_TAU1, rel=1e-12)
     res = fjtune.simulate(again)
-    assert Status.is_failure(res.metrics["status"][0])
+    assert Status.is_failure(res.metrics.status[0])
 
 
 def test_the_worst_case_at_the_ends_agrees_with_the_draws(found):

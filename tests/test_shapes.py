@@ -25,6 +25,7 @@ from fjtune.model.plant import Plant
 from fjtune.model.reference import Reference
 from fjtune.sim import delay, forward, metrics
 from fjtune.sim import step as step_module
+from fjtune.sim.metrics import Metrics
 from fjtune.tune import objective
 
 B = 5  # members; differs from every robot's n, so a transposed (B, n) argument cannot pass as (n, B)
@@ -192,6 +193,8 @@ def test_the_engine_calls_them_as_annotated(monkeypatch):
     jax.clear_caches()
     problem = fjtune.load("two_link", "sim.t_end=0.05")
     result = fjtune.simulate(problem, problem.batch(3))
-    assert np.all(np.isfinite(result.metrics["rms_error"]))
+    assert np.all(np.isfinite(result.metrics.rms_error))
+    # the record's annotations hold for what simulate returns (a checked subclass: Metrics stays unchecked)
+    checked(type("CheckedMetrics", (Metrics,), {}))(**result.metrics.as_dict())
     expected = {name for _, name in ENGINE_FUNCTIONS} | {"coriolis", "reference"}
     assert set(calls) == expected, f"never called: {sorted(expected - set(calls))}"

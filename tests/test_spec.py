@@ -309,7 +309,7 @@ def test_controller_model_equal_to_the_plant_changes_no_bit_and_a_wrong_mass_cha
     for k in ("q1", "u"):
         np.testing.assert_array_equal(runs[1].trajectories[k], runs[0].trajectories[k], err_msg=k)
     assert np.abs(np.asarray(runs[2].trajectories["q1"]) - np.asarray(runs[0].trajectories["q1"])).max() > 1e-4
-    assert runs[2].metrics["rms_error"][0] != runs[0].metrics["rms_error"][0]
+    assert runs[2].metrics.rms_error[0] != runs[0].metrics.rms_error[0]
 
 
 def test_example_spec_loads_and_its_M_G_are_the_energies_derivatives():

@@ -179,31 +179,31 @@ def test_explicit_step_outside_the_region_is_flagged_and_auto_stays_inside():
     p = fjtune.load("single_link", *STIFF)
     fixed = simulate(p, step=StepControl(auto=False)).metrics
     auto = simulate(p, step=StepControl(auto=True)).metrics
-    assert fixed["step_margin"][0] < 1  # flagged: the run's verdict is the integrator's
-    assert fixed["status"][0] != Status.OK
-    assert auto["step_margin"][0] >= 1 / 0.8 * 0.999 and auto["status"][0] == Status.OK
-    assert auto["dt"][0] < 1e-3 and abs(1e-3 / auto["dt"][0] - round(1e-3 / auto["dt"][0])) < 1e-9
+    assert fixed.step_margin[0] < 1  # flagged: the run's verdict is the integrator's
+    assert fixed.status[0] != Status.OK
+    assert auto.step_margin[0] >= 1 / 0.8 * 0.999 and auto.status[0] == Status.OK
+    assert auto.dt[0] < 1e-3 and abs(1e-3 / auto.dt[0] - round(1e-3 / auto.dt[0])) < 1e-9
     # the auto step's bound agrees with a run at a quarter of it (1 %)
     fine = simulate(
-        p, settings=dataclasses.replace(p.settings, dt=float(auto["dt"][0]) / 4), step=StepControl(auto=False)
+        p, settings=dataclasses.replace(p.settings, dt=float(auto.dt[0]) / 4), step=StepControl(auto=False)
     ).metrics
-    np.testing.assert_allclose(auto["ultimate_bound"][0], fine["ultimate_bound"][0], rtol=1e-2)
+    np.testing.assert_allclose(auto.ultimate_bound[0], fine.ultimate_bound[0], rtol=1e-2)
 
 
 def test_paper_cases_keep_the_accuracy_step_under_auto():
     for name in ("single_link", "two_link"):
         m = simulate(fjtune.load(name, "sim.t_end=0.5"), step=StepControl(auto=True)).metrics
-        assert m["dt"][0] == 1e-3 and m["step_margin"][0] > 10
+        assert m.dt[0] == 1e-3 and m.step_margin[0] > 10
 
 
 def test_members_needing_different_steps_run_in_groups_with_their_own():
     p = fjtune.load("single_link", "sim.t_end=1")
     batch = stack([p.params, p.params.replace(gains=p.params.gains * 32), p.params])
     m = simulate(p, batch, step=StepControl(auto=True)).metrics
-    assert m["dt"][0] == m["dt"][2] == 1e-3 and m["dt"][1] < 1e-3
+    assert m.dt[0] == m.dt[2] == 1e-3 and m.dt[1] < 1e-3
     alone = simulate(p, broadcast(p.params, 1), step=StepControl(auto=True)).metrics
     for k in ("rms_error", "ultimate_bound", "peak_torque"):  # the stiff member did not slow or change the rest
-        np.testing.assert_allclose(m[k][[0, 2]], alone[k][0], rtol=1e-13)
+        np.testing.assert_allclose(m.column(k)[[0, 2]], alone.column(k)[0], rtol=1e-13)
 
 
 def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_devices(monkeypatch):
@@ -220,11 +220,11 @@ def test_small_groups_side_by_side_give_the_numbers_of_groups_split_over_the_dev
     real = shard.placements
     monkeypatch.setattr(shard, "placements", lambda *a, **k: seen.append(real(*a, **k)) or seen[-1])
     side = simulate(p, batch, step=StepControl(auto=True)).metrics
-    assert len(set(side["dt"])) == 3 and sorted({d for s in seen for d in s if d is not None}) == [0, 1]
+    assert len(set(side.dt)) == 3 and sorted({d for s in seen for d in s if d is not None}) == [0, 1]
     monkeypatch.setattr(shard, "placements", lambda groups, *a, **k: [None] * len(groups))
     split = simulate(p, batch, step=StepControl(auto=True)).metrics
-    for k in side:
-        np.testing.assert_array_equal(side[k], split[k], err_msg=k)
+    for k, v in side.as_dict().items():
+        np.testing.assert_array_equal(v, split.column(k), err_msg=k)
 
 
 @pytest.mark.slow
@@ -239,7 +239,7 @@ def test_a_member_alone_has_the_numbers_it_has_among_forty():
     run = lambda b: simulate(p.robot, b, controller=p.controller, settings=p.settings, trajectories=True).metrics
     alone, among = run(broadcast(p.params, 1)), run(broadcast(p.params, 40))
     for k in ("rms_error", "rms_torque", "ultimate_bound", "peak_torque", "status"):
-        assert alone[k][0] == among[k][0] and np.all(among[k] == among[k][0]), k
+        assert alone.column(k)[0] == among.column(k)[0] and np.all(among.column(k) == among.column(k)[0]), k
 
 
 def test_a_draws_stable_step_does_not_depend_on_its_launch():
@@ -254,8 +254,8 @@ def test_a_draws_stable_step_does_not_depend_on_its_launch():
     among = fjtune.simulate(p, draws).metrics
     for i in (0, 39):
         alone = fjtune.simulate(p, jax.tree.map(lambda a: a[i : i + 1], draws)).metrics  # noqa: B023 called within the iteration
-        for k in alone:
-            np.testing.assert_array_equal(alone[k][0], among[k][i], err_msg=f"{k} of draw {i}")
+        for k, v in alone.as_dict().items():
+            np.testing.assert_array_equal(v[0], among.column(k)[i], err_msg=f"{k} of draw {i}")
 
 
 def test_placements_put_small_groups_on_the_least_loaded_device_most_steps_first(monkeypatch):
@@ -350,8 +350,8 @@ def test_verification_turns_the_integrators_failure_into_ok():
     and reported ok, with the step that decided it."""
     p = fjtune.load("single_link", *STIFF)
     m = simulate(p, step=StepControl(auto=False, verify=True)).metrics
-    assert m["status"][0] == Status.OK and m["verified"][0] and m["dt"][0] < 1e-3
-    assert m["step_margin"][0] >= 1
+    assert m.status[0] == Status.OK and m.verified[0] and m.dt[0] < 1e-3
+    assert m.step_margin[0] >= 1
 
 
 # ---- divergence is growth -----------------------------------------------------------------------
@@ -369,11 +369,11 @@ def test_a_transient_past_the_threshold_that_comes_back_is_ok():
     window = res.t >= p.settings.settle_time - 1e-9
     peak, late = norm.max(), norm[window].max()
     assert peak > 1.2 * late, (peak, late)  # the run has a transient bigger than its window
-    np.testing.assert_allclose(res.metrics["peak_state"][0], peak, rtol=1e-12)
+    np.testing.assert_allclose(res.metrics.peak_state[0], peak, rtol=1e-12)
     between = dataclasses.replace(p.settings, divergence_threshold=float((peak + late) / 2))
     below = dataclasses.replace(p.settings, divergence_threshold=float(late * 0.9))
     m_between = simulate(p, settings=between, step=fixed).metrics
     m_below = simulate(p, settings=below, step=fixed).metrics
-    assert m_between["status"][0] == Status.OK
-    np.testing.assert_allclose(m_between["ultimate_bound"][0], res.metrics["ultimate_bound"][0], rtol=1e-12)
-    assert m_below["status"][0] == Status.DIVERGED  # above the threshold inside the settle window
+    assert m_between.status[0] == Status.OK
+    np.testing.assert_allclose(m_between.ultimate_bound[0], res.metrics.ultimate_bound[0], rtol=1e-12)
+    assert m_below.status[0] == Status.DIVERGED  # above the threshold inside the settle window

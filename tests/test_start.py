@@ -26,11 +26,11 @@ def test_a_flagged_start_leaves_two_ways(draw, flagged):
     problem = fjtune.load("two_link", f"montecarlo.draw={draw}", "sim.t_end=1")
     assert np.all(np.asarray(problem.params.x0)[2:] == 0)  # at rest: the switching surfaces hold the start
     res = fjtune.simulate(problem)
-    assert bool(res.metrics["ambiguous_start"][0]) is flagged
+    assert bool(res.metrics.ambiguous_start[0]) is flagged
     up, m_up = _q1(problem, 1e-9)
     down, m_down = _q1(problem, -1e-9)
     apart = np.abs(up - down).max()
-    assert not m_up["ambiguous_start"][0] and not m_down["ambiguous_start"][0]  # moving: nothing to choose
+    assert not m_up.ambiguous_start[0] and not m_down.ambiguous_start[0]  # moving: nothing to choose
     if flagged:
         assert apart > 1e-4  # two solutions, 2.5e-3 rad apart in q1 at most
     else:

@@ -166,8 +166,8 @@ def test_sweep_equals_a_direct_simulate_of_the_same_points(swept):
     rows = read_csv(out / "samples.csv")
     assert len(rows) == len(SCALES) * SEEDS
     for m in MEASURES:
-        np.testing.assert_array_equal(column(rows, m), direct[m], err_msg=m)
-    assert [r["status"] for r in rows] == [("ok", "diverged", "non-finite")[s] for s in direct["status"]]
+        np.testing.assert_array_equal(column(rows, m), direct.column(m), err_msg=m)
+    assert [r["status"] for r in rows] == [("ok", "diverged", "non-finite")[s] for s in direct.status]
     np.testing.assert_array_equal(np.array([[float(r[g]) for g in GAIN_NAMES] for r in rows]), np.asarray(params.gains))
     np.testing.assert_array_equal(column(rows, "tau1"), np.asarray(params.plant.tau[:, 0]))
     assert [int(r["seed"]) for r in rows] == list(np.tile(np.arange(SEEDS), len(SCALES)))

@@ -66,10 +66,10 @@ def test_short_last_chunk_holds_exactly_its_samples(short):
     rows = read_csv(out / "samples.csv")
     assert [int(r["sample"]) for r in rows] == list(range(12))
     for m in (*MEASURES, "status", "t_final"):
-        np.testing.assert_array_equal(stored[m], direct[m], err_msg=m)
+        np.testing.assert_array_equal(stored[m], direct.column(m), err_msg=m)
         if m != "status":
-            np.testing.assert_array_equal(column(rows[8:], m), direct[m], err_msg=m)
-    assert [r["status"] for r in rows[8:]] == list(fjtune.Status.labels(direct["status"]))
+            np.testing.assert_array_equal(column(rows[8:], m), direct.column(m), err_msg=m)
+    assert [r["status"] for r in rows[8:]] == list(fjtune.Status.labels(direct.status))
 
 
 # ---- chunks computed together ----------------------------------------------------------------------
@@ -176,8 +176,8 @@ def test_an_axis_sets_the_member_as_its_config_key_does(key, tmp_path):
         m = simulate(p).metrics
         for name in MEASURES:
             # a batch of one and a chunk of eight may differ in the last bits (test_study's replay)
-            assert float(row[name]) == pytest.approx(float(m[name][0]), rel=1e-12, abs=0), (key, values[j], name)
-        assert row["status"] == fjtune.Status.labels(m["status"])[0] == "ok"
+            assert float(row[name]) == pytest.approx(float(m.column(name)[0]), rel=1e-12, abs=0), (key, values[j], name)
+        assert row["status"] == fjtune.Status.labels(m.status)[0] == "ok"
     assert any(rows[0][m] != rows[1][m] for m in MEASURES), f"{key}: both values give the same measures"
 
 

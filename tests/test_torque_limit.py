@@ -30,9 +30,9 @@ def test_the_actuator_sees_the_saturated_torque_and_the_measures_the_commanded_o
     tr = {k: v[0] for k, v in res.trajectories.items()}
     u = tr["u"][:, 0]
     assert np.abs(u).max() > 1.5 * limit  # the command goes well past the limit
-    np.testing.assert_allclose(res.metrics["peak_torque"][0], np.abs(u).max(), rtol=1e-12)
+    np.testing.assert_allclose(res.metrics.peak_torque[0], np.abs(u).max(), rtol=1e-12)
     # the saturated fraction: grid points with |u| over the limit, counted from the trajectory
-    np.testing.assert_allclose(res.metrics["saturated_fraction"][0], np.mean(np.abs(u) > limit), rtol=1e-12)
+    np.testing.assert_allclose(res.metrics.saturated_fraction[0], np.mean(np.abs(u) > limit), rtol=1e-12)
     # q2'' from the saved q2' (central differences) against J q2'' + B q2' + K (q2 - q1) = sat(u)
     th = np.asarray(p.robot.theta0)  # [M, mgl, K, J, B]
     h = res.t[1] - res.t[0]
@@ -49,8 +49,8 @@ def test_no_limit_is_the_paper_plant_exactly():
     a = simulate(fjtune.load("two_link", "sim.t_end=1")).metrics
     b = simulate(fjtune.load("two_link", "sim.t_end=1", "plant.torque_limit=null")).metrics
     for k in ("rms_error", "ultimate_bound", "peak_torque", "rms_torque"):
-        np.testing.assert_array_equal(a[k], b[k])
-    assert a["saturated_fraction"][0] == 0
+        np.testing.assert_array_equal(a.column(k), b.column(k))
+    assert a.saturated_fraction[0] == 0
 
 
 def test_per_joint_limits_and_a_sweep_axis_set_the_member_like_the_config_key():
@@ -63,8 +63,8 @@ def test_per_joint_limits_and_a_sweep_axis_set_the_member_like_the_config_key():
     swept = simulate(p, batch).metrics
     for i, v in enumerate((10.0, 20.0)):
         direct = simulate(fjtune.load("two_link", "sim.t_end=1", f"plant.torque_limit={v}")).metrics
-        np.testing.assert_array_equal(swept["rms_error"][i], direct["rms_error"][0])
-    assert swept["saturated_fraction"][0] > swept["saturated_fraction"][1] > 0
+        np.testing.assert_array_equal(swept.rms_error[i], direct.rms_error[0])
+    assert swept.saturated_fraction[0] > swept.saturated_fraction[1] > 0
 
 
 def test_sensitivities_through_active_saturation_match_central_differences():
@@ -88,7 +88,7 @@ def test_sensitivities_through_active_saturation_match_central_differences():
             settings=p.settings,
             step=StepControl(auto=False, verify=False),
         ).metrics
-        return np.stack([m[k] for k in tangent.MEASURES], axis=1), m["saturated_fraction"]  # (4, 3), (4,)
+        return np.stack([m.column(k) for k in tangent.MEASURES], axis=1), m.saturated_fraction  # (4, 3), (4,)
 
     _, frac = measures(theta)
     assert np.all((0.01 < frac) & (frac < 0.9)), frac  # the limit is active for part of every run

@@ -63,7 +63,7 @@ def test_loaded_programs_compute_the_same_bits_as_the_programs_traced_before(tmp
 
     def run():
         res = fjtune.simulate(problem)
-        return {k: np.asarray(v) for k, v in res.metrics.items()}
+        return {k: np.asarray(v) for k, v in res.metrics.as_dict().items()}
 
     monkeypatch.setenv("FJTUNE_TRACE_CACHE", "0")
     _forget(names)

@@ -70,7 +70,7 @@ def measure_fd():
     for j in range(6):
         up, dn = forward(theta + h * np.eye(6)[j]), forward(theta - h * np.eye(6)[j])
         for name in fd:
-            fd[name][:, j] = (up[name] - dn[name]) / (2 * h)
+            fd[name][:, j] = (up.column(name) - dn.column(name)) / (2 * h)
     return make, theta, forward(theta), fd
 
 
@@ -81,7 +81,7 @@ def test_gradients_match_central_differences(gradient, measure_fd):
     assert np.all(np.asarray(s.ok))
     for name, d in fd.items():
         # Both modes' primal is the plain forward run's.
-        np.testing.assert_allclose(getattr(s, name), s0[name], rtol=1e-12)
+        np.testing.assert_allclose(getattr(s, name), s0.column(name), rtol=1e-12)
         ad = np.asarray(getattr(s, f"d_{name}"))
         for j in range(6):
             scale = np.max(np.abs(d[:, j]))

@@ -54,9 +54,9 @@ def test_cli_tunes_the_cvar_of_the_training_costs(tmp_path, monkeypatch):
         settings=settings,
         step=StepControl(auto=False),
     ).metrics
-    ok = fjtune.Status.is_ok(m["status"])
+    ok = m.ok
     assert ok.all()
-    e, u = m["rms_error"], m["rms_torque"]
+    e, u = m.rms_error, m.rms_torque
     costs = e / e.mean() + WEIGHT * u / u.mean()  # tune.normalize: each term over its mean at the start
     worst_half = np.sort(costs)[::-1][: int((1 - ALPHA) * TRAIN)].mean()
     assert abs(tr["initial_cost"] - worst_half) <= 1e-9 * worst_half, (tr["initial_cost"], worst_half, costs)

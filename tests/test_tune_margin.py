@@ -90,7 +90,7 @@ def _independent_counts(gains: dict, factor: float) -> dict:
         settings=settings,
         step=step_control_from(c, verify_default=True),
     )
-    st = np.asarray(res.metrics["status"])
+    st = np.asarray(res.metrics.status)
     return {
         "ok": int(Status.is_ok(st).sum()),
         "failed": int(Status.is_failure(st).sum()),

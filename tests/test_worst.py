@@ -144,7 +144,7 @@ def test_the_search_finds_the_brute_force_maximum_of_a_one_dimensional_box():
     assert box.names == ("init_offset[0]",)
     scan = fjtune.simulate(p, box.members(p.params, jnp.linspace(0.0, 1.0, 31)[:, None]), step=p.step).metrics
     wc = worst_case(c, p, compare=False)
-    assert wc.metrics["peak_torque"] >= np.max(scan["peak_torque"]) * (1 - 1e-6)
+    assert wc.metrics["peak_torque"] >= np.max(scan.peak_torque) * (1 - 1e-6)
     assert wc.metrics["peak_torque"] >= wc.montecarlo["first_batch"]["max"]
     spent = sum(wc.compute[k] for k in ("first_batch", "ascent", "final"))
     assert spent <= 40 and wc.compute["ascent"] == iterations_for(40, 8, 4, 1) * 4 * 2
@@ -171,7 +171,7 @@ def test_the_verb_writes_the_worst_plant_and_it_replays(tmp_path, monkeypatch):
         assert np.asarray(getattr(again.params.plant, k)).tolist() == plant[k]  # every digit
     res = fjtune.simulate(again, again.batch(2 * jax.device_count()))
     for k in ("ultimate_bound", "rms_error", "peak_torque"):
-        assert float(res.metrics[k][0]) == pytest.approx(worst[k], rel=1e-9), k
+        assert float(res.metrics.column(k)[0]) == pytest.approx(worst[k], rel=1e-9), k
 
 
 BAD = {
@@ -240,7 +240,7 @@ def test_robust_tuning_trains_against_the_worst_case_and_reports_it(tmp_path, mo
         batch = jax.tree.map(
             lambda a, b: jnp.concatenate([a, b]), train.replace(gains=jnp.broadcast_to(gains, (4, 6))), worst
         )
-        m = fjtune.simulate(p.robot, batch, settings=settings).metrics["rms_error"]  # one step, no verification
+        m = fjtune.simulate(p.robot, batch, settings=settings).metrics.rms_error  # one step, no verification
         assert m[-1] == pytest.approx(r["value"], rel=1e-9) and r["value"] >= max(r["starts"])
         train = jax.tree.map(lambda a, b: a.at[-1].set(b[0]), train, worst)
     feasible = [i for i, f in enumerate(rec["training"]["feasible"]) if f]

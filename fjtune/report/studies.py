@@ -85,8 +85,8 @@ def case_runs(cases: tuple[str, ...], overrides: tuple[str, ...]) -> dict[str, t
         for i, (name, _) in enumerate(members):
             assert res.trajectories is not None  # trajectories=True
             tr = {k: np.asarray(v[i]) for k, v in res.trajectories.items()}
-            m: dict[str, Any] = {k: float(res.metrics[k][i]) for k in METRIC_NAMES}
-            m["status"] = Status(int(res.metrics["status"][i])).label
+            m: dict[str, Any] = {k: float(res.metrics.column(k)[i]) for k in METRIC_NAMES}
+            m["status"] = Status(int(res.metrics.status[i])).label
             out[name] = (controller.name, {"t": res.t, **tr}, m)
     return out
 

@@ -1,4 +1,5 @@
-"""Per-member measures accumulated inside the scan, and batch statistics that skip failures.
+"""Per-member measures accumulated inside the scan, the record :func:`fjtune.simulate` returns
+them in (:class:`Metrics`), and batch statistics that skip failures.
 
 RMS error and the empirical ultimate bound are taken over the grid points of the settle
 window [t_s, t_end]; |.| is the Euclidean norm over joints. Peak torque is the largest |u_i|
@@ -11,11 +12,13 @@ counts (the same for every member) are scalars.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .status import Status
 
@@ -98,9 +101,76 @@ def finish(acc: Accumulator, status) -> dict:
     }
 
 
-def summarize(metrics: dict) -> dict:
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Metrics:
+    """Each member's measures, verdict and the numerics behind the verdict: what
+    :func:`fjtune.simulate` returns as ``SimResult.metrics``, one (B,) numpy array per field.
+
+    The tracking measures are inf for a member that is not ok (never a number to average).
+    :meth:`as_dict` gives the fields by name in this order, for tables and JSON.
+    """
+
+    rms_error: Float[np.ndarray, " B"]
+    """RMS of the tracking error |q1 - qr| (norm over the joints) over the settle window [rad]."""
+    ultimate_bound: Float[np.ndarray, " B"]
+    """The largest |q1 - qr| in the settle window, the measured ultimate bound [rad]."""
+    peak_torque: Float[np.ndarray, " B"]
+    """The largest commanded |u_i| over the run and the joints [Nm]."""
+    rms_torque: Float[np.ndarray, " B"]
+    """RMS of the commanded |u| over the run [Nm]."""
+    smooth_peak: Float[np.ndarray, " B"]
+    """The p-norm (p = SMOOTH_MAX_POWER) of every |u_i| of the run: peak_torque's smooth stand-in, >= it [Nm]."""
+    saturated_fraction: Float[np.ndarray, " B"]
+    """The share of grid points at which some joint's command exceeds its torque limit [1]."""
+    peak_state: Float[np.ndarray, " B"]
+    """The largest norm of the plant's state (q1, q1', q2, q2') over the run [rad and rad/s together]."""
+    status: Int[np.ndarray, " B"]
+    """The verdict, a :class:`~fjtune.sim.status.Status` code (int32)."""
+    ambiguous_start: Bool[np.ndarray, " B"]
+    """The start could leave a switching surface (a Coulomb term, the square wave) more than one way."""
+    t_final: Float[np.ndarray, " B"]
+    """Where the run ended: t_end, or the last step before a non-finite number [s]."""
+    dt: Float[np.ndarray, " B"]
+    """The integration step whose run decided the verdict [s]."""
+    stable_step: Float[np.ndarray, " B"]
+    """The largest step inside RK4's stability region, at the start and along the run (inf: unlimited) [s]."""
+    step_margin: Float[np.ndarray, " B"]
+    """stable_step / dt: below 1 the step is outside RK4's stability region [1]."""
+    verified: Bool[np.ndarray, " B"]
+    """The verdict was checked by re-running the member at smaller steps."""
+    bound_change: Float[np.ndarray, " B"]
+    """The relative change of ultimate_bound under refinement, nan where not re-run [1]."""
+
+    @property
+    def ok(self) -> Bool[np.ndarray, " B"]:
+        """``status == Status.OK`` per member."""
+        return Status.is_ok(self.status)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """{field name: array}, in field order: for tables, stores and JSON keyed by name."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def column(self, name: str) -> np.ndarray:
+        """The field ``name`` (a measure chosen by the config, such as ``worst.measure``)."""
+        if name not in _FIELD_NAMES:
+            raise KeyError(f"{name!r}: not a measure of a run (one of {', '.join(_FIELD_NAMES)})")
+        return getattr(self, name)
+
+    def take(self, index) -> Metrics:
+        """The members ``index`` (a slice or an integer array) of every field, batch axis kept."""
+        return Metrics(**{k: v[index] for k, v in self.as_dict().items()})
+
+
+_FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Metrics))
+
+
+def summarize(metrics: Metrics | Mapping[str, Any]) -> dict:
     """count, failures (diverged or non-finite), unresolved members and the failure rate, and
-    mean/median/p95/max of each measure over the members that are ok."""
+    mean/median/p95/max of each measure over the members that are ok; ``metrics`` is a run's
+    :class:`Metrics` or any mapping of such columns (a sweep's samples)."""
+    if isinstance(metrics, Metrics):
+        metrics = metrics.as_dict()
     status = np.asarray(metrics["status"])
     ok = Status.is_ok(status)
     failed = Status.is_failure(status)

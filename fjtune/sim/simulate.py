@@ -37,6 +37,7 @@ from . import shard, stability, verify
 from .engine import Engine, _take
 from .inputs import check_batch
 from .memory import member_bytes
+from .metrics import Metrics
 from .params import SimParams, SimSettings, StepControl, batch_size
 from .problem import Problem
 from .status import Status
@@ -44,7 +45,7 @@ from .status import Status
 
 @dataclasses.dataclass(frozen=True)
 class SimResult:
-    metrics: dict  # name -> (B,) array; "status" holds Status codes
+    metrics: Metrics  # every member's measures, verdict and step, one (B,) array per field
     t: np.ndarray | None = None  # (T,) save times
     trajectories: dict | None = None  # name -> (B, T, n) arrays
 
@@ -73,12 +74,13 @@ def simulate(
     :data:`fjtune.control.CONTROLLERS` is looked up). float64 is computed in float64 even where x64 is off
     (:func:`fjtune.runtime.float64_scope`); the arrays returned are numpy.
 
-    Returns per-member ``rms_error, ultimate_bound, peak_torque, rms_torque, smooth_peak,
-    saturated_fraction, peak_state, status, t_final`` and the numerics behind each verdict:
-    ``dt`` (the step that decided it), ``step_margin`` (how far that step sits inside RK4's
-    stability region along the run: < 1 is outside), ``stable_step``, ``verified``,
-    ``bound_change`` (relative change of the ultimate bound under refinement, nan if not
-    re-run); with ``trajectories=True`` also the states every ``settings.save_every``.
+    Returns per-member measures as a :class:`~fjtune.sim.metrics.Metrics` (``rms_error,
+    ultimate_bound, peak_torque, rms_torque, smooth_peak, saturated_fraction, peak_state,
+    status, t_final``) and the numerics behind each verdict: ``dt`` (the step that decided it),
+    ``step_margin`` (how far that step sits inside RK4's stability region along the run: < 1 is
+    outside), ``stable_step``, ``verified``, ``bound_change`` (relative change of the ultimate
+    bound under refinement, nan if not re-run); with ``trajectories=True`` also the states
+    every ``settings.save_every``.
 
     ``step`` chooses the step (``StepControl(auto=True)``: per member, from its stiffness;
     ``auto=False``: ``settings.dt`` for everyone) and whether verdicts are verified by refinement.
@@ -142,7 +144,7 @@ def simulate(
         met["verified"] = np.zeros(B, bool)
         met["bound_change"] = np.full(B, np.nan)
     t = np.arange(traj["q1"].shape[1]) * settings.save_every if trajectories else None
-    return SimResult(metrics=met, t=t, trajectories=traj)
+    return SimResult(metrics=Metrics(**met), t=t, trajectories=traj)
 
 
 def auto_dt(step: StepControl, settings: SimSettings, stable: np.ndarray) -> np.ndarray:

@@ -365,7 +365,7 @@ class _Study:
         self.members += len(ids)
         start = 0
         for f, j in todo.items():
-            got = {k: np.asarray(res.metrics[k][start : start + len(j)]) for k in RESULT_NAMES}
+            got = {k: np.asarray(res.metrics.column(k)[start : start + len(j)]) for k in RESULT_NAMES}
             start += len(j)
             before = self.results.get(f)
             self.results[f] = got if before is None else {k: np.concatenate([before[k], got[k]]) for k in got}

@@ -170,7 +170,7 @@ def compute_samples(cfg: Config, job: Prepared, ids: np.ndarray, timings: dict) 
     return {
         "gains": np.asarray(params.gains),
         **drawn_numbers(engine_numbers(job.base), params),
-        **{m: res.metrics[m] for m in RESULT_NAMES},
+        **{m: res.metrics.column(m) for m in RESULT_NAMES},
     }
 
 

@@ -82,15 +82,15 @@ def random_search(
         progress=progress,
     ).metrics
     shape = lambda a: np.asarray(a).reshape(n, B)
-    ok = Status.is_ok(shape(m["status"]))
+    ok = shape(m.ok)
     costs = np.array(
         [
             float(objective.cost(obj, jnp.asarray(e), jnp.asarray(u), jnp.asarray(k)))
-            for e, u, k in zip(shape(m["rms_error"]), shape(m["rms_torque"]), ok)
+            for e, u, k in zip(shape(m.rms_error), shape(m.rms_torque), ok)
         ]
     )
-    worst = lambda name: np.where(ok.all(axis=1), shape(m[name]).max(axis=1), np.inf)
-    failed = Status.is_failure(shape(m["status"])).mean(axis=1)
+    worst = lambda v: np.where(ok.all(axis=1), shape(v).max(axis=1), np.inf)
+    failed = Status.is_failure(shape(m.status)).mean(axis=1)
     return Cloud(
-        gains=gains, cost=costs, peak_torque=worst("peak_torque"), rms_torque=worst("rms_torque"), failure_rate=failed
+        gains=gains, cost=costs, peak_torque=worst(m.peak_torque), rms_torque=worst(m.rms_torque), failure_rate=failed
     )

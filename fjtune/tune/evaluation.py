@@ -87,16 +87,16 @@ def heldout_runs(
     )
     heldout, runs = {}, {}
     for i, k in enumerate(labels):
-        part = {name: v[i * B : (i + 1) * B] for name, v in res.metrics.items()}
+        part = res.metrics.take(slice(i * B, (i + 1) * B))
         s = summarize(part)
-        worst = lambda name: float(np.max(part[name])) if s["failures"] == 0 else float("inf")  # noqa: B023 called within the iteration
+        worst = lambda v: float(np.max(v)) if s["failures"] == 0 else float("inf")  # noqa: B023 called within the iteration
         heldout[k] = {
             **{m: s[f"{m}_mean"] for m in METRIC_NAMES},
             "failure_rate": s["failure_rate"],
             "unresolved": s["unresolved"],
-            "peak_torque_worst": worst("peak_torque"),
-            "rms_torque_worst": worst("rms_torque"),
-            "saturated_fraction": float(np.mean(part["saturated_fraction"])),
+            "peak_torque_worst": worst(part.peak_torque),
+            "rms_torque_worst": worst(part.rms_torque),
+            "saturated_fraction": float(np.mean(part.saturated_fraction)),
         }
         j = len(labels) * B + i
         assert res.trajectories is not None  # trajectories=True
@@ -131,7 +131,7 @@ def delay_runs(
         memory_budget_mb=memory_budget_mb,
         progress=progress,
     )
-    status = np.asarray(res.metrics["status"])
+    status = np.asarray(res.metrics.status)
     out = {}
     for i, k in enumerate(labels):
         st = status[i * B : (i + 1) * B]

@@ -54,14 +54,14 @@ def main(cfg: Config, outdir: Path) -> dict:
         trajectories=True,
         memory_budget_mb=cfg.sim.memory_budget_mb,
     )
-    m: dict[str, Any] = {k: float(res.metrics[k][0]) for k in METRIC_NAMES}
-    m["status"] = Status(int(res.metrics["status"][0])).label
-    m["t_final"] = float(res.metrics["t_final"][0])
+    m: dict[str, Any] = {k: float(res.metrics.column(k)[0]) for k in METRIC_NAMES}
+    m["status"] = Status(int(res.metrics.status[0])).label
+    m["t_final"] = float(res.metrics.t_final[0])
     # the numerics behind the verdict: the step, its margin inside RK4's region (< 1: outside)
     for k in ("saturated_fraction", "peak_state", "dt", "step_margin", "stable_step", "bound_change"):
-        m[k] = float(res.metrics[k][0])
-    m["verified"] = bool(res.metrics["verified"][0])
-    m["ambiguous_start"] = bool(res.metrics["ambiguous_start"][0])
+        m[k] = float(res.metrics.column(k)[0])
+    m["verified"] = bool(res.metrics.verified[0])
+    m["ambiguous_start"] = bool(res.metrics.ambiguous_start[0])
     m |= provenance(cfg)
     assert res.trajectories is not None and res.t is not None  # trajectories=True
     tr = {k: np.asarray(v[0]) for k, v in res.trajectories.items()}

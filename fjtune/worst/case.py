@@ -98,9 +98,9 @@ class WorstCase:
 
 
 def _measures(res, i: int) -> dict:
-    m: dict[str, Any] = {k: float(res.metrics[k][i]) for k in REPORTED if k != "status" and k in res.metrics}
-    m["verified"] = bool(res.metrics["verified"][i])
-    m["status"] = Status(int(res.metrics["status"][i])).label
+    m: dict[str, Any] = {k: float(res.metrics.column(k)[i]) for k in REPORTED if k != "status"}
+    m["verified"] = bool(res.metrics.verified[i])
+    m["status"] = Status(int(res.metrics.status[i])).label
     return m
 
 
@@ -141,7 +141,7 @@ def worst_case(
     first = draw(base, cfg.montecarlo, cfg.seed, np.arange(w.first_batch))
     res0 = run(first)
     seconds["first_batch"] = time.perf_counter() - t0
-    true0, status0 = res0.metrics[w.measure], res0.metrics["status"]
+    true0, status0 = res0.metrics.column(w.measure), res0.metrics.status
     ascent, source = None, None
     compute = {"budget": w.budget, "first_batch": w.first_batch, "ascent": 0, "final": 0}
     if Status.is_failure(status0).any():  # a draw fails already: that is the worst case
@@ -152,7 +152,7 @@ def worst_case(
     else:
         starts = worst_draws(true0, status0, w.starts)
         z0 = box.coordinates(base, jax.tree.map(lambda a: a[starts], first))
-        dt = float(np.min(res0.metrics["dt"][starts]))  # one step for every run of the search
+        dt = float(np.min(res0.metrics.dt[starts]))  # one step for every run of the search
         probe = Probe(
             robot,
             controller,
@@ -185,7 +185,7 @@ def worst_case(
         final = run(candidates)
         seconds["final"] = time.perf_counter() - t0
         compute["final"] = len(points)
-        pick = worst_of(final.metrics[w.measure], final.metrics["status"])
+        pick = worst_of(final.metrics.column(w.measure), final.metrics.status)
         climbed = len(ascent.best) + int(np.any(ascent.top != ascent.best, axis=1).sum())  # then the failures
         source = "ascent" if pick < climbed else "failure during the ascent"
         z = points[pick : pick + 1]
@@ -206,8 +206,8 @@ def worst_case(
             else None
         )
         seconds["compare"] = time.perf_counter() - t0 + seconds["first_batch"]
-        true = np.concatenate([true0, rest.metrics[w.measure]]) if rest else true0
-        status = np.concatenate([status0, rest.metrics["status"]]) if rest else status0
+        true = np.concatenate([true0, rest.metrics.column(w.measure)]) if rest else true0
+        status = np.concatenate([status0, rest.metrics.status]) if rest else status0
         mc["budget"] = {
             "draws": w.budget,
             "max": _max(true, status),
