@@ -8,17 +8,21 @@ Tests named ``regression_pin`` compare fjtune with itself (values it produced or
 what it wraps): they catch changes, not errors.
 """
 
+import dataclasses
 import json
 import math
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from beartype import beartype
+from jaxtyping import jaxtyped
 
 import fjtune
 from fjtune.errors import FjtuneError
 from fjtune.theory import (
     CONSTANT_NAMES,
+    ChainLevels,
     HBounds,
     bounds_from_config,
     certify,
@@ -306,7 +310,7 @@ def test_O1_to_O6_match_a_hand_evaluation(single_link, delta_mode):
     for k, c in ((PAPER_GAINS, constants_of(cfg)), (CERTIFIED_GAINS, CERTIFIED_CONSTANTS)):
         out = evaluate(b, jnp.asarray(k), jnp.asarray(c), delta_mode=delta_mode)
         expected = hand_O(k, c, delta_mode, cfg.check.time_grid)
-        np.testing.assert_allclose(np.asarray(out["O"]), expected, rtol=FORMULA_RTOL)  # measured 2.2e-16
+        np.testing.assert_allclose(np.asarray(out.O), expected, rtol=FORMULA_RTOL)  # measured 2.2e-16
 
 
 # ---- F1: the k02 interval ----------------------------------------------------------------------
@@ -337,18 +341,21 @@ def test_regression_pin_certified_point_of_min_gains_joint(single_link):
     minimum, certify (batched) agrees with evaluate. The hand check is the next test."""
     _, b = single_link
     out = evaluate(b, jnp.asarray(CERTIFIED_GAINS), jnp.asarray(CERTIFIED_CONSTANTS))
-    assert bool(out["certified"])
-    Q = np.asarray(out["Q"])
-    assert float(out["lambda_q"]) == Q.min() and Q.min() > 0
-    assert np.all(np.asarray(out["ratios"]) > 1)
-    assert np.isfinite(float(out["mu"])) and float(out["mu"]) > 0
-    lo, hi = np.asarray(out["k02_interval"])
+    assert isinstance(out, ChainLevels) and bool(out.certified)
+    # the record's shape annotations hold (checked through a subclass: ChainLevels stays unchecked)
+    levels = {f.name: getattr(out, f.name) for f in dataclasses.fields(ChainLevels)}
+    jaxtyped(typechecker=beartype)(type("CheckedLevels", (ChainLevels,), {}))(**levels)
+    Q = np.asarray(out.Q)
+    assert float(out.lambda_q) == Q.min() and Q.min() > 0
+    assert np.all(np.asarray(out.ratios) > 1)
+    assert np.isfinite(float(out.mu)) and float(out.mu) > 0
+    lo, hi = np.asarray(out.k02_interval)
     assert lo < CERTIFIED_GAINS[5] < hi
-    assert np.all(np.asarray(out["necessary_actual"]) > np.asarray(out["necessary_required"]))
+    assert np.all(np.asarray(out.necessary_actual) > np.asarray(out.necessary_required))
     batch = jnp.asarray([CERTIFIED_GAINS, CERTIFIED_GAINS * np.array([1, 0.95, 1, 1, 1, 1])])
     res = certify(b, batch, jnp.asarray(CERTIFIED_CONSTANTS))
     assert np.asarray(res["certified"]).tolist() == [True, False]
-    assert float(res["mu"][0]) == pytest.approx(float(out["mu"]), rel=FORMULA_RTOL)  # measured 0
+    assert float(res["mu"][0]) == pytest.approx(float(out.mu), rel=FORMULA_RTOL)  # measured 0
     assert np.isnan(float(res["mu"][1]))
 
 
@@ -365,19 +372,19 @@ def test_certification_lambda_q_eps0_and_mu_match_a_hand_evaluation(single_link,
     ]
     for k, c, certified in points:
         hand = hand_chain(k, c, delta_mode, cfg.check.time_grid)
-        out = {n: np.asarray(v) for n, v in evaluate(b, jnp.asarray(k), jnp.asarray(c), delta_mode=delta_mode).items()}
+        out = evaluate(b, jnp.asarray(k), jnp.asarray(c), delta_mode=delta_mode)
         assert bool(hand["Q"].min() > 0) is certified and min(k[0], k[1], k[3], k[1] * k[3]) > 1
-        assert bool(out["certified"]) is certified
+        assert bool(out.certified) is certified
         # measured: Q 3.9e-15, lambda_q 4.4e-16, eps0 7.1e-15, epsd 0, mu 2.2e-16 (both modes)
-        np.testing.assert_allclose(out["Q"], hand["Q"], rtol=FORMULA_RTOL)
-        np.testing.assert_allclose(out["lambda_q"], hand["lambda_q"], rtol=FORMULA_RTOL)
-        np.testing.assert_allclose(out["eps0"], hand["eps0"], rtol=FORMULA_RTOL)
-        np.testing.assert_allclose(out["eps_d"], hand["eps_d"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out.Q, hand["Q"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out.lambda_q, hand["lambda_q"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out.eps0, hand["eps0"], rtol=FORMULA_RTOL)
+        np.testing.assert_allclose(out.eps_d, hand["eps_d"], rtol=FORMULA_RTOL)
         if certified:
             assert 0 < hand["mu"] < np.inf
-            np.testing.assert_allclose(out["mu"], hand["mu"], rtol=FORMULA_RTOL)
+            np.testing.assert_allclose(out.mu, hand["mu"], rtol=FORMULA_RTOL)
         else:
-            assert np.isnan(hand["mu"]) and np.isnan(out["mu"])
+            assert np.isnan(hand["mu"]) and np.isnan(out.mu)
 
 
 def test_paper_gains_break_the_closed_form_necessary_conditions(single_link, tmp_path):
@@ -385,7 +392,7 @@ def test_paper_gains_break_the_closed_form_necessary_conditions(single_link, tmp
     out = evaluate(b, jnp.asarray(PAPER_GAINS), jnp.asarray(constants_of(cfg)))
     # F12 by hand: (1.2*2 + 105/2 + 0.4/2)/0.95, 1.05*10/0.8, 2*40, 4 sin(1) 1.25 * 10*40
     hand = [(1.2 * 2 + 105 / 2 + 0.2) / 0.95, 1.05 * 10 / 0.8, 80.0, 4 * math.sin(1) * 1.25 * 400]
-    np.testing.assert_allclose(np.asarray(out["necessary_required"]), hand, rtol=FORMULA_RTOL)  # measured 0
+    np.testing.assert_allclose(np.asarray(out.necessary_required), hand, rtol=FORMULA_RTOL)  # measured 0
     rep = run(cfg, tmp_path)
     assert not rep["certified"] and rep["mu"] is None
     holds = [bool(a > r) for a, r in zip(PAPER_GAINS[[1, 2, 4, 5]], hand)]  # k2, k01, k4, k02
@@ -408,7 +415,7 @@ def test_sequential_procedure_meets_every_condition_at_the_margin(single_link):
     hand = hand_chain(np.asarray(k), CERTIFIED_CONSTANTS, "printed", cfg.check.time_grid)
     np.testing.assert_allclose(hand["ratios"], 1.02, rtol=FORMULA_RTOL)  # measured 2.2e-16
     assert hand["Q"].min() > 0 and min(k[0], k[1], k[3]) > 1
-    assert bool(evaluate(b, k, jnp.asarray(CERTIFIED_CONSTANTS))["certified"])
+    assert bool(evaluate(b, k, jnp.asarray(CERTIFIED_CONSTANTS)).certified)
 
 
 # ---- n = 2: induced 2-norms ---------------------------------------------------------------------

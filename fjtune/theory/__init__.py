@@ -5,6 +5,9 @@ For a batch of gain vectors (sweeps)::
     bounds = bounds_from_config(cfg)           # gain-free, once
     out = certify(bounds, gains, constants)     # gains (B, 6), constants (22,) or (B, 22)
     out["certified"], out["min_ratio"], out["mu"]
+
+For one gain vector, every level of the chain: ``evaluate(bounds, k, c)``, a :class:`ChainLevels`
+(``.certified``, ``.ratios``, ``.mu``, ...).
 """
 
 from .bounds import (
@@ -18,7 +21,7 @@ from .bounds import (
     h_bounds_of,
     theory_unavailable,
 )
-from .chain import CONDITION_NAMES, CONSTANT_NAMES, certify, evaluate, k02_interval
+from .chain import CONDITION_NAMES, CONSTANT_NAMES, ChainLevels, certify, evaluate, k02_interval
 from .search import min_gains_joint, search_constants, sequential_gains
 
 __all__ = [
@@ -33,6 +36,7 @@ __all__ = [
     "theory_unavailable",
     "CONDITION_NAMES",
     "CONSTANT_NAMES",
+    "ChainLevels",
     "certify",
     "evaluate",
     "k02_interval",

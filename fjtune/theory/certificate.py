@@ -17,7 +17,7 @@ import numpy as np
 from ..config import Config, gains_of, robot_of
 from ..sim.params import GAIN_NAMES
 from .bounds import INITIAL_NAMES, NOT_EVALUABLE, PLANT_NAMES, REFERENCE_NAMES, bound_methods, bounds_from_config
-from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, evaluate, precondition_names
+from .chain import CONDITION_NAMES, CONSTANT_NAMES, DELTA_NAMES, ChainLevels, evaluate, precondition_names
 from .search import min_gains_joint, search_constants, sequential_gains
 
 CHECK_MODES = ("check", "min_gains_sequential", "min_gains_joint")
@@ -44,7 +44,7 @@ def _num(x):
     return x if math.isfinite(x) else None
 
 
-def record(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
+def record(cfg: Config, bounds, k, c, out: ChainLevels, extra: dict) -> dict:
     """check.json's content from the chain's levels at gains k and constants c."""
     cm = cfg.check
     f = lambda a: [_num(v) for v in np.asarray(a)]
@@ -52,12 +52,12 @@ def record(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
     cond = [
         dict(name=n, required=_num(r), actual=_num(a), ratio=_num(q), Q=_num(qq))
         for n, r, a, q, qq in zip(
-            CONDITION_NAMES, np.asarray(out["required"]), np.asarray(k), np.asarray(out["ratios"]), np.asarray(out["Q"])
+            CONDITION_NAMES, np.asarray(out.required), np.asarray(k), np.asarray(out.ratios), np.asarray(out.Q)
         )
     ]
     pre = [
         dict(name=n, required=1.0, actual=_num(a), holds=bool(a > 1))
-        for n, a in zip(precondition_names(cm.delta_mode), np.asarray(out["preconditions"]))
+        for n, a in zip(precondition_names(cm.delta_mode), np.asarray(out.preconditions))
     ]
     P = bounds.plant
     pre += [
@@ -71,11 +71,11 @@ def record(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
         nec_names[3] = "k02 > 4 b24 lambda_Jinv"
     nec = [
         dict(name=n, required=_num(r), actual=_num(a), holds=bool(a > r))
-        for n, r, a in zip(nec_names, np.asarray(out["necessary_required"]), np.asarray(out["necessary_actual"]))
+        for n, r, a in zip(nec_names, np.asarray(out.necessary_required), np.asarray(out.necessary_actual))
     ]
-    certified = bool(out["certified"])
+    certified = bool(out.certified)
     failing = [d["name"] for d in cond if not (d["ratio"] or 0) > 1] + [d["name"] for d in pre if not d["holds"]]
-    lo, hi = f(out["k02_interval"])
+    lo, hi = f(out.k02_interval)
     return dict(
         experiment=cfg.name,
         robot=cfg.plant.robot,
@@ -84,40 +84,38 @@ def record(cfg: Config, bounds, k, c, out: dict, extra: dict) -> dict:
         verbatim=cm.verbatim,
         fixes_not_applied=list(FIXES_OFF_IN_VERBATIM) if cm.verbatim else [],
         certified=certified,
-        min_ratio=_num(out["min_ratio"]),
+        min_ratio=_num(out.min_ratio),
         failing=failing,
         gains=named(GAIN_NAMES, k),
         constants=named(CONSTANT_NAMES, c),
         tau_bar=f(bounds.tau_bar),
         bounds=bounds.named(),
         initial={n: _num(bounds.initial[n]) for n in INITIAL_NAMES},
-        v_max=_num(out["v_max"]),
+        v_max=_num(out.v_max),
         region=dict(
-            radii=named(
-                ("xb1", "xb2", "e2", "xb3", "xb4", "e4"), np.insert(np.asarray(out["radii"]), 2, out["radii"][1])
-            ),
-            ranges=named(("x1max", "x2max", "x3max", "x4max"), out["ranges"]),
-            **named(("M1", "M2", "M3"), out["M"]),
-            b=named(("b11", "b12", "b21", "b22", "b23", "b24"), out["b"]),
-            **named(("eps4", "eps5", "eps6"), out["eps"]),
-            eps_d=_num(out["eps_d"]),
+            radii=named(("xb1", "xb2", "e2", "xb3", "xb4", "e4"), np.insert(np.asarray(out.radii), 2, out.radii[1])),
+            ranges=named(("x1max", "x2max", "x3max", "x4max"), out.ranges),
+            **named(("M1", "M2", "M3"), out.M),
+            b=named(("b11", "b12", "b21", "b22", "b23", "b24"), out.b),
+            **named(("eps4", "eps5", "eps6"), out.eps),
+            eps_d=_num(out.eps_d),
         ),
-        weights=named(tuple(f"alpha{i}" for i in range(1, 7)), out["weights"]),
-        deltas=named(DELTA_NAMES, out["deltas"]),
-        O=named(tuple(f"O{i}" for i in range(1, 7)), out["O"]),
+        weights=named(tuple(f"alpha{i}" for i in range(1, 7)), out.weights),
+        deltas=named(DELTA_NAMES, out.deltas),
+        O=named(tuple(f"O{i}" for i in range(1, 7)), out.O),
         conditions=cond,
         k02_interval=None
         if cm.verbatim
-        else dict(lower=lo, upper=hi, feasible=lo is not None, feasibility_ratio=_num(out["k02_feasibility"])),
+        else dict(lower=lo, upper=hi, feasible=lo is not None, feasibility_ratio=_num(out.k02_feasibility)),
         preconditions=pre,
         necessary=nec,
         necessary_failing=[d["name"] for d in nec if not d["holds"]],
-        lambda_q=_num(out["lambda_q"]),
-        eps0=_num(out["eps0"]),
-        eps_d=_num(out["eps_d"]),
-        mu=_num(out["mu"]) if certified else None,
-        ball_check=None if cm.verbatim else dict(ratio=_num(out["ball_ratio"]), ok=bool(out["ball_check_ok"])),
-        q1_error_bound=_num(out["q1_error_bound"]) if certified else None,
+        lambda_q=_num(out.lambda_q),
+        eps0=_num(out.eps0),
+        eps_d=_num(out.eps_d),
+        mu=_num(out.mu) if certified else None,
+        ball_check=None if cm.verbatim else dict(ratio=_num(out.ball_ratio), ok=bool(out.ball_check_ok)),
+        q1_error_bound=_num(out.q1_error_bound) if certified else None,
         **extra,
     )
 
@@ -141,8 +139,8 @@ def mode_point(cfg: Config, bounds, k, c) -> tuple[jnp.ndarray, jnp.ndarray, dic
     configured = evaluate(bounds, k, c, delta_mode=cm.delta_mode, verbatim=cm.verbatim)
     before = dict(
         gains=dict(zip(GAIN_NAMES, map(float, k))),
-        certified=bool(configured["certified"]),
-        min_ratio=_num(configured["min_ratio"]),
+        certified=bool(configured.certified),
+        min_ratio=_num(configured.min_ratio),
     )
     if cm.mode == "min_gains_joint" or cm.search:
         k_joint, c = min_gains_joint(coarse, k, c, key, **opts)

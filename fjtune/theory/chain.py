@@ -1,17 +1,18 @@
 """The gain-dependent levels of Theorem 3.1's chain (docs/theorem.md §1: V, R, delta, O, Q; §2: F1-F12).
 
 :func:`evaluate` takes one gain vector and one vector of free constants and returns every level
-as a flat dict of scalars (a pytree, so ``jax.vmap`` batches it); :func:`certify` is the batched,
-jitted entry point that sweeps call.
+as a :class:`ChainLevels` record (a pytree, so ``jax.vmap`` batches it); :func:`certify` is the
+batched, jitted entry point that sweeps call.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from .bounds import Bounds, b_constants, eps6, eps45, eps_d, radii, region_constants, state_ranges
 
@@ -30,6 +31,42 @@ CONDITION_NAMES = (
 )
 CERTIFY_BATCH = 256
 DELTA_NAMES = ("d10", "d11", "d12", "d20", "d21", "d22", "d23", "d30", "d31", "d32", "d33")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ChainLevels:
+    """Every level of Theorem 3.1's chain at one gain vector and one vector of free constants
+    (:func:`evaluate`, docs/theorem.md §1); under ``jax.vmap`` each field gains the batch axes
+    in front. ``check.json`` writes it out (:func:`fjtune.theory.certificate.record`)."""
+
+    certified: Bool[Array, ""]  # Theorem 3.1 holds: every (45) ratio and precondition > 1, epsK, epsJ < 1 (A3, A4)
+    min_ratio: Float[Array, ""]  # the smallest of the (45) ratios and the preconditions: certified iff > 1
+    v_max: Float[Array, ""]  # level V: V_max, the bound on V(0) over R0, with V_P(0) of (30) (F3, F4)
+    radii: Float[Array, "5"]  # level R: the radii of |xb1|, |xb2| = |e2|, |xb3|, |xb4|, |e4|
+    ranges: Float[Array, "4"]  # level R: x1max, x2max, x3max, x4max, the state's sups over R
+    M: Float[Array, "3"]  # level R: M1, M2, M3, the sups over R of |F1|, |F2|, |C| of (9)
+    b: Float[Array, "6"]  # level R: b11, b12, b21, b22, b23, b24, A6's bound functions over R
+    eps: Float[Array, "3"]  # level R: eps4, eps5, eps6, the coefficients of xb2, e2, xb3 in Delta F4 (F7)
+    eps_d: Float[Array, ""]  # level R: eps_d, the bound on |d1|, |d2| over R (F9)
+    deltas: Float[Array, "11"]  # level delta: delta_10 ... delta_33 of (40)-(42), in DELTA_NAMES order
+    weights: Float[Array, "6"]  # level F: alpha1 ... alpha6
+    O: Float[Array, "6"]  # level O: O1 ... O6 of (44) (F2, F8)  # noqa: E741 the paper's symbol
+    k02_terms: Float[Array, "5"]  # alpha4, alpha5, a12, cc, O6_rest: O6 = O6_rest + (alpha4 k02 + cc)^2 / 4 a12 (F1)
+    required: Float[Array, "6"]  # (45): the gain each condition requires, O_i over its coefficient
+    ratios: Float[Array, "6"]  # (45): each gain over the gain it requires
+    Q: Float[Array, "6"]  # level Q: Q's diagonal, coefficient times gain minus O_i, each > 0 in (45)
+    k02_interval: Float[Array, "2"]  # F1: (k02_lo, k02_hi) solving (45)'s last condition; nan when empty or verbatim
+    k02_feasibility: Float[Array, ""]  # F1: (a12 alpha5^2/alpha4^2 - alpha5 cc/alpha4) / O6_rest, > 1 iff nonempty
+    preconditions: Float[Array, " p"]  # F4: k1, k2, k2 k3 (and k3 with printed deltas), each required > 1
+    necessary_required: Float[Array, "4"]  # F12: the closed-form lower bounds on k2, k01, k4, k02
+    necessary_actual: Float[Array, "4"]  # F12: k2, k01, k4, k02 themselves
+    lambda_q: Float[Array, ""]  # level Q: lambda_q, Q's smallest entry
+    eps0: Float[Array, ""]  # (46): eps0 = eps1^2/4a13 + eps1^2/4a14 + eps2^2/4a15 + delta_10 + delta_20 + delta_30
+    mu: Float[Array, ""]  # (46): mu = sqrt((eps0 + 2 rho^2 eps_d^2) / lambda_q); nan unless certified
+    ball_ratio: Float[Array, ""]  # F11: V_max / (sup of V on the mu-ball + sup of V_P on R); nan unless lambda_q > 0
+    ball_check_ok: Bool[Array, ""]  # F11: certified and ball_ratio >= 1 (false when verbatim)
+    q1_error_bound: Float[Array, ""]  # F11: |q1 - qr|'s bound, mu with V's condition number; nan unless certified
 
 
 def weights(k: Float[Array, "6"], c: Float[Array, "22"]) -> dict[str, Scalar]:
@@ -258,7 +295,7 @@ def condition_number(b: Bounds, w: dict) -> Scalar:
 @functools.partial(jax.jit, static_argnames=("delta_mode", "verbatim"))
 def evaluate(
     b: Bounds, k: Float[Array, "6"], c: Float[Array, "22"], *, delta_mode: str = "printed", verbatim: bool = False
-) -> dict[str, Array]:
+) -> ChainLevels:
     """Every level of the chain for one gain vector k and free constants c (eqs. 40-46)."""
     k1, k2, k01, k3, k4, k02 = k
     a = dict(zip(range(1, 16), c[6:21]))
@@ -300,7 +337,7 @@ def evaluate(
     b24_min = b_constants(b, state_ranges(b, jnp.zeros(5), k1, k2, k3))[5]  # R shrunk to qr
     nec_req, nec_act = necessary(b, k, b24_min, delta_mode, verbatim)
     al4, al5 = w["alpha4"], w["alpha5"]
-    return dict(
+    return ChainLevels(
         certified=certified,
         min_ratio=min_ratio,
         v_max=V,
@@ -349,7 +386,7 @@ def certify(
 
     def one(kc):
         out = evaluate(bounds, *kc, delta_mode=delta_mode, verbatim=verbatim)
-        return {key: out[key] for key in ("certified", "min_ratio", "mu")}
+        return {"certified": out.certified, "min_ratio": out.min_ratio, "mu": out.mu}
 
     # batches keep the (batch, time grid) temporaries in cache
     return jax.lax.map(one, (gains, c), batch_size=CERTIFY_BATCH)

@@ -27,7 +27,7 @@ import optax
 from jaxtyping import Array, Float
 
 from .bounds import Bounds
-from .chain import evaluate, k02_interval
+from .chain import ChainLevels, evaluate, k02_interval
 
 LEARNING_RATE = 0.05
 SOFTMIN_TEMPERATURE = 0.02  # in log-ratio units
@@ -105,9 +105,9 @@ def _optimise(
     return pick(xs, data)
 
 
-def _ratios(out: dict) -> Array:
+def _ratios(out: ChainLevels) -> Array:
     """The six (45) ratios and the preconditions: every quantity certification needs above 1."""
-    return jnp.concatenate([out["ratios"], out["preconditions"]])
+    return jnp.concatenate([out.ratios, out.preconditions])
 
 
 def search_constants(
@@ -130,11 +130,11 @@ def search_constants(
         return evaluate(b, gains, jnp.exp(logc), delta_mode=delta_mode, verbatim=verbatim)
 
     def log_ratios(logc, data):
-        return _log(ev(logc, data)["ratios"])
+        return _log(ev(logc, data).ratios)
 
     def log_mu_sq(logc, data):  # mu^2 = (eps0 + 2 rho^2 eps_d^2) / lambda_q, (46)
         out = ev(logc, data)
-        return _log(out["eps0"] + 2 * jnp.exp(2 * logc[-1]) * out["eps_d"] ** 2) - _log(out["lambda_q"])
+        return _log(out.eps0 + 2 * jnp.exp(2 * logc[-1]) * out.eps_d**2) - _log(out.lambda_q)
 
     data = (b, jnp.asarray(gains))
     x, worst = _optimise(
@@ -180,11 +180,11 @@ def sequential_gains(
     ev = lambda k: evaluate(b, k, c, delta_mode=delta_mode, verbatim=verbatim)
 
     def gain(i, k):  # k1..k4 by (45)
-        return k.at[i].set(jnp.maximum(floor * ev(k)["required"][i], pre[i]))
+        return k.at[i].set(jnp.maximum(floor * ev(k).required[i], pre[i]))
 
     def sweep(k, _):
         k = jax.lax.fori_loop(0, 5, gain, k)
-        al4, al5, a12, cc, O6_rest = ev(k)["k02_terms"]
+        al4, al5, a12, cc, O6_rest = ev(k).k02_terms
         lo = k02_interval(al4, al5 / floor, a12, cc, O6_rest)[0]
         vertex = (al5 / floor - al4 * cc / (2 * a12)) * 2 * a12 / al4**2
         return k.at[5].set(jnp.where(jnp.isnan(lo), jnp.maximum(vertex, 1.0), lo)), None

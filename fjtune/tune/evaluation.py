@@ -183,12 +183,12 @@ def theorem_beside(cfg: Config, gains: dict[str, np.ndarray]) -> dict[str, dict]
     out = {}
     for label, k in gains.items():
         r = evaluate(bounds, jnp.asarray(k, float), c, delta_mode=cfg.check.delta_mode, verbatim=cfg.check.verbatim)
-        ratios = np.asarray(r["ratios"])
+        ratios = np.asarray(r.ratios)
         out[label] = {
-            "certified": bool(r["certified"]),
-            "min_ratio": float(r["min_ratio"]),
+            "certified": bool(r.certified),
+            "min_ratio": float(r.min_ratio),
             "failing": [n for n, x in zip(CONDITION_NAMES, ratios) if not x > 1],
             "ratios": dict(zip(CONDITION_NAMES, map(float, ratios))),
-            "mu": float(r["mu"]) if bool(r["certified"]) else None,
+            "mu": float(r.mu) if bool(r.certified) else None,
         }
     return out
