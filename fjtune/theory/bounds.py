@@ -310,11 +310,30 @@ def link_time_stride(time_points: int, q_points: int) -> int:
     return max(1, math.ceil(time_points * q_points / LINK_EVALUATIONS))
 
 
+def points_per_batch(n: int) -> int:
+    """(time, q) points whose LINK_NAMES values one batch evaluates at once: their derivatives'
+    intermediates grow as n^4 (about 450 kB a point at n = 7), so that a batch stays near 200 MB."""
+    return max(1, 2**20 // n**4)
+
+
+def _values_over(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"]) -> Float[Array, "Q 7"]:
+    """LINK_NAMES' values at every q point at one time, in batches of :func:`points_per_batch`."""
+    one = lambda q: _link_values(plant, theta, theta_dot, q)
+    batch = points_per_batch(plant.n)
+    return jax.vmap(one)(qs) if qs.shape[0] <= batch else jax.lax.map(one, qs, batch_size=batch)
+
+
+def _time_batch(n: int, q_count: int) -> int:
+    """Time points per batch of the sups: as many as keep a batch within :func:`points_per_batch`
+    (where one time's q points alone exceed it, one)."""
+    return max(1, 2**16 // q_count) if q_count <= points_per_batch(n) else 1
+
+
 def _link_sups(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"], grid_shape) -> Float[Array, "14"]:
     """Sups over the q points at one time (lam_min's inf), then, when the points are a product
     grid of ``grid_shape``, each one's Lipschitz margin: half the sum over joints of the largest
     change between neighbours (the true sup exceeds the grid's by about that; zeros otherwise)."""
-    v = jax.vmap(lambda q: _link_values(plant, theta, theta_dot, q))(qs)
+    v = _values_over(plant, theta, theta_dot, qs)
     sups = jnp.concatenate([v[:, :1].min(0), v[:, 1:].max(0)])
     if grid_shape is None:
         return jnp.concatenate([sups, jnp.zeros_like(sups)])
@@ -331,9 +350,11 @@ def _local_extremes(plant: Plant, params: SimParams, ts, where: workspace.QPoint
     theta = jax.vmap(lambda t: plant.theta(t, p))(tc)
     theta_dot = jax.vmap(lambda t: jax.jvp(lambda s: plant.theta(s, p), (t,), (jnp.ones_like(t),))[1])(tc)
     qs = jnp.asarray(where.points)
-    vals = jax.jit(jax.vmap(lambda th, thd: jax.vmap(lambda q: _link_values(plant, th, thd, q))(qs)))(
-        theta, theta_dot
-    )  # (Tc, Q, 7)
+    vals = jax.jit(
+        lambda th, thd: jax.lax.map(
+            lambda a: _values_over(plant, a[0], a[1], qs), (th, thd), batch_size=_time_batch(plant.n, qs.shape[0])
+        )
+    )(theta, theta_dot)  # (Tc, Q, 7)
     starts, aux = [], []
     for j in range(len(LINK_NAMES)):
         flat = np.asarray((1.0 if j == 0 else -1.0) * vals[..., j]).ravel()  # lam_min is an inf, the others sups
@@ -453,7 +474,7 @@ def _compute_bounds(
     link = jax.lax.map(
         lambda a: _link_sups(plant, *a, qs, grid_shape),  # type: ignore[call-arg]  # a: (theta, theta_dot)
         (theta[idx], theta_dot[idx]),
-        batch_size=max(1, 2**16 // qs.shape[0]),
+        batch_size=_time_batch(n, qs.shape[0]),
     )
     q_margin = link[:, 7:].max(0)
     link, t_margin = _on_every_point(link[:, :7], idx, ts.shape[0], periodic)
