@@ -40,6 +40,8 @@ from .status import Status
 # Flag bits of a member's run (reduced to a Status by status_of).
 NONFINITE_BIT, OVER_BIT, OVER_IN_WINDOW_BIT = 1, 2, 4
 AMBIGUOUS_START_BIT = 8  # not a failure: the start can leave a switching surface more than one way
+# From this many joints RK4's stages run as a loop (Stepper.stages).
+STAGE_LOOP_JOINTS = 4
 
 
 @jax.tree_util.register_dataclass
@@ -193,6 +195,30 @@ class Stepper:
         )
 
     # -- one step ----------------------------------------------------------------------------
+    def stages(self, F, y: State, t, k1: State, half: tuple, end: tuple) -> tuple[State, State, State]:
+        """RK4's stages k2, k3, k4 after ``k1``: ``F(y + a k, t + a, *inputs)`` at a = h/2, h/2,
+        h with the inputs at t + h/2 (``half``) and t + h (``end``). For robots of
+        :data:`STAGE_LOOP_JOINTS` joints or more they run as one loop over the three, so that
+        the closed loop's derivative, most of the step's program there, is compiled once instead
+        of three times (docs/performance.md, "RK4's stages as one loop"); below it, inlined,
+        which runs a lone member faster."""
+        h = self.span.dt
+        if self.loop.n < STAGE_LOOP_JOINTS:
+            k2 = F(axpy(h / 2, k1, y), t + h / 2, *half)
+            k3 = F(axpy(h / 2, k2, y), t + h / 2, *half)
+            return k2, k3, F(axpy(h, k3, y), t + h, *end)
+        inputs = jax.tree.map(lambda a, b: jnp.stack([a, a, b]), half, end)
+        offsets = jnp.stack([h / 2, h / 2, h]).astype(y.q1.dtype)
+
+        def stage(k_prev, x):
+            a, inp = x
+            k = F(axpy(a, k_prev, y), t + a, *inp)
+            return k, k
+
+        _, ks = jax.lax.scan(stage, k1, (offsets, inputs))
+        k2, k3, k4 = (jax.tree.map(lambda a, i=i: a[i], ks) for i in range(3))
+        return k2, k3, k4
+
     def step(self, c: Constants, carry: Carry, wins, refs: tuple[RefSample, RefSample]):
         """Advance every member by dt: (the carry at t + dt, the next step's :meth:`windows`).
 
@@ -233,9 +259,7 @@ class Stepper:
             self.derivative(c, yy, th, ref, frc, self.stage_modes(modes, tt, yy), z)[0], one
         )
         k1 = carry.f
-        k2 = F(axpy(h / 2, k1, y), t + h / 2, th_half, ref_half, f_half)
-        k3 = F(axpy(h / 2, k2, y), t + h / 2, th_half, ref_half, f_half)
-        k4 = F(axpy(h, k3, y), t + h, th_end, ref_end, f_end)
+        k2, k3, k4 = self.stages(F, y, t, k1, (th_half, ref_half, f_half), (th_end, ref_end, f_end))
         y_new = jax.tree.map(lambda a, b1, b2, b3, b4: a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4), y, k1, k2, k3, k4)
 
         next_switch = carry.next_switch
