@@ -1,7 +1,10 @@
 # @package _global_
 # Franka Emika Panda (conf/robot/panda.yaml, 7 elastic joints) about its "ready" pose, each joint
 # tracking 0.1 sin t about it. Gains: the paper's two-link ones (conf/experiment/two_link.yaml),
-# not tuned for this arm; a one-second simulate stays bounded (status ok) with them.
+# not tuned for this arm: a 20 s simulate stays bounded (status ok, ultimate bound 0.028 rad,
+# RMS torque 92 N m), but the loop linearised at its start is slowly unstable (spectral
+# abscissa +0.14 1/s), and tune's first stage reached only -0.001 1/s, at its gain bounds, with
+# RMS torques near 400 N m (docs/performance.md, "Tuning panda").
 name: panda
 plant:
   robot: panda
