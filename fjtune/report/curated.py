@@ -342,11 +342,7 @@ def example_report(example: str, studies: dict, figdir: Path, tabdir: Path) -> d
     }
     cfg, grid, results = studies["montecarlo"]
     good = Status.is_ok(results["status"])
-    fig = sweep_figures.measure_histograms(
-        {m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")},
-        good,
-        title(f"{grid.n_samples} random plants at the paper's gains"),
-    )
+    fig = sweep_figures.sample_histograms(results, title(f"{grid.n_samples} random plants at the paper's gains"))
     save_figure(fig, figdir / f"{example}_histograms.png", dpi=DPI)
     ub = results["ultimate_bound"][good]
     facts["montecarlo"] = {

@@ -101,11 +101,7 @@ def robot_report(name: str, studies: dict, figdir: Path, tabdir: Path, dpi: int)
     statement = (
         f"failure probability {lo:.2g} to {hi:.2g} ({CONFIDENCE:.0%} Clopper-Pearson: {failed} of {resolved} failed)"
     )
-    fig = sweep_figures.measure_histograms(
-        {m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")},
-        good,
-        title(f"{grid.n_samples} random plants at its gains\n{statement}"),
-    )
+    fig = sweep_figures.sample_histograms(results, title(f"{grid.n_samples} random plants at its gains\n{statement}"))
     save_figure(fig, figdir / f"robot_{name}_histograms.png", dpi=dpi)
     ub = results["ultimate_bound"][good]
     check = studies["check"]

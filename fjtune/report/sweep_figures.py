@@ -10,6 +10,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from jaxtyping import Float  # noqa: E402
 
+from ..sim.status import Status  # noqa: E402
+
 UNRESOLVED_STYLE = dict(marker="D", color="tab:orange", ls="none", ms=5)  # never a failure's marker
 NOT_SIGNIFICANT_COLOR = "tab:purple"
 
@@ -156,6 +158,15 @@ def bound_heatmap(
     ax.set_title(title + (f"\n({100 * confidence:g} % intervals; {'; '.join(notes)})" if notes else ""), fontsize=9)
     fig.tight_layout()
     return fig
+
+
+HISTOGRAM_MEASURES = ("ultimate_bound", "rms_error", "peak_torque")  # what a study's histograms show
+
+
+def sample_histograms(results: dict[str, np.ndarray], title: str = ""):
+    """:func:`measure_histograms` of a study's samples (a sweep's results by column): the
+    :data:`HISTOGRAM_MEASURES` over the samples that are ok."""
+    return measure_histograms({m: results[m] for m in HISTOGRAM_MEASURES}, Status.is_ok(results["status"]), title)
 
 
 def measure_histograms(measures: dict[str, np.ndarray], ok: np.ndarray, title: str = ""):

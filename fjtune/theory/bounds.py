@@ -324,8 +324,9 @@ def _values_over(plant: Plant, theta, theta_dot, qs: Float[Array, "Q n"]) -> Flo
 
 
 def _time_batch(n: int, q_count: int) -> int:
-    """Time points per batch of the sups: as many as keep a batch within :func:`points_per_batch`
-    (where one time's q points alone exceed it, one)."""
+    """Time points per batch of the sups: as many as make 2^16 (time, q) points where one time's
+    q points fit :func:`points_per_batch` (the 2- and 3-joint grids, measured there: 1.2 GB for
+    17^3), else one, its q points then batched by :func:`_values_over`."""
     return max(1, 2**16 // q_count) if q_count <= points_per_batch(n) else 1
 
 

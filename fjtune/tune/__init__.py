@@ -301,7 +301,7 @@ def tune(
         trainer = dataclasses.replace(trainer, train=batch)
     if bar is not None:
         bar.close()
-    descent = Descent.joined(parts, o.steps) if len(parts) > 1 else parts[0]
+    descent = Descent.joined(parts, o.steps)
     history = tuple(rec for rec, _, _ in descent.records)
     last_batch = len(parts) - 1
     ok = [i for i, h in enumerate(history) if h.feasible and np.isfinite(h.cost) and h.batch == last_batch]

@@ -146,15 +146,15 @@ class Descent:
     @classmethod
     def joined(cls, parts: list[Descent], steps: int) -> Descent:
         """The descents of consecutive runs (each continuing the last) as one of ``steps``."""
-        costs = np.concatenate([d.costs for d in parts])
+        costs, thetas = np.concatenate([d.costs for d in parts]), np.concatenate([d.thetas for d in parts])
         best_step = _first_minimum(costs)
         last = parts[-1]
         return cls(
-            theta=np.concatenate([d.thetas for d in parts])[best_step],
+            theta=thetas[best_step],
             cost=float(costs[best_step]),
             best_step=best_step,
             costs=costs,
-            thetas=np.concatenate([d.thetas for d in parts]),
+            thetas=thetas,
             skipped=last.skipped,
             stopped_early=len(costs) < steps,
             resets=last.resets,

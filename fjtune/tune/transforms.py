@@ -104,32 +104,19 @@ def penalty(lam: dict, rho: float, goals: GoalsAt) -> tuple[float, Float[np.ndar
     return value, gradient, frozenset(on)
 
 
-def observe(
-    lam: dict,
-    rho: float,
-    count: int,
-    last_violation: float,
-    worst: float,
-    g: dict,
-    *,
-    every: int,
-    growth: float,
-    rho_max: float,
-) -> tuple[dict, float, int, float, float]:
-    """Count an evaluation; every ``every`` of them lambda_i <- max(0, lambda_i + rho g_i), and
-    rho grows while the violation does not halve."""
+def observe(state: LagrangianState, g: dict, *, every: int, growth: float, rho_max: float) -> LagrangianState:
+    """``state`` having counted an evaluation with goals ``g``; every ``every`` of them lambda_i
+    <- max(0, lambda_i + rho g_i), and rho grows while the violation does not halve."""
     finite = [v for k, v in g.items() if k not in NO_GRADIENT and math.isfinite(v)]
-    worst = max([worst, *[max(0.0, v) for v in finite]])
-    count += 1
-    if count % every:
-        return lam, rho, count, last_violation, worst
-    lam = dict(lam)
+    seen = state._replace(evaluations=state.evaluations + 1, worst=max([state.worst, *[max(0.0, v) for v in finite]]))
+    if seen.evaluations % every:
+        return seen
+    lam = dict(seen.lam)
     for k, gk in g.items():
         if k not in NO_GRADIENT and math.isfinite(gk):
-            lam[k] = max(0.0, lam.get(k, 0.0) + rho * gk)
-    if worst > 0.5 * last_violation:
-        rho = min(rho * growth, rho_max)
-    return lam, rho, count, worst, 0.0
+            lam[k] = max(0.0, lam.get(k, 0.0) + seen.rho * gk)
+    rho = min(seen.rho * growth, rho_max) if seen.worst > 0.5 * seen.last_violation else seen.rho
+    return seen._replace(lam=lam, rho=rho, last_violation=seen.worst, worst=0.0)
 
 
 def augmented_lagrangian(
@@ -148,24 +135,20 @@ def augmented_lagrangian(
 
     def update(updates, state: LagrangianState, params=None, *, value=0.0, goals: GoalsAt = NO_GOALS, **extra):
         pen, dpen, on = penalty(state.lam, state.rho, goals)
-        lam, r, count, last, worst = observe(
-            state.lam, state.rho, state.evaluations, state.last_violation, state.worst, goals.g,
-            every=every, growth=growth, rho_max=rho_max,
-        )  # fmt: skip
-        changed = on != state.active or (lam, r) != (state.lam, state.rho)
+        seen = observe(state, goals.g, every=every, growth=growth, rho_max=rho_max)
         inner_state, resets, skipped = state.inner, state.resets, state.skipped
-        if changed:
+        if on != state.active or (seen.lam, seen.rho) != (state.lam, state.rho):  # L changed form
             skipped += not_finite_steps(inner_state)
             inner_state, resets = inner.init(params), resets + 1
         upd, inner_state = inner.update(np.asarray(updates) + dpen, inner_state, params, value=value + pen, **extra)
-        return upd, LagrangianState(inner_state, lam, r, count, last, worst, on, pen, resets, skipped)
+        return upd, seen._replace(inner=inner_state, active=on, penalty=pen, resets=resets, skipped=skipped)
 
     return optax.GradientTransformationExtraArgs(init, update)
 
 
 def _lagrangian(state) -> LagrangianState | None:
-    found = [s for s in jax.tree.leaves(state, is_leaf=lambda x: isinstance(x, LagrangianState))]
-    return next((s for s in found if isinstance(s, LagrangianState)), None)
+    leaves = jax.tree.leaves(state, is_leaf=lambda x: isinstance(x, LagrangianState))
+    return next((s for s in leaves if isinstance(s, LagrangianState)), None)
 
 
 def penalty_of(state) -> float:

@@ -29,7 +29,6 @@ from ..report import sweep_figures
 from ..sim import shard
 from ..sim.metrics import summarize
 from ..sim.params import GAIN_NAMES
-from ..sim.status import Status
 from ..study import sequential
 from ..study.grid import Grid
 from ..study.shards import chunks_of, missing_error, shard_of
@@ -300,7 +299,5 @@ def save_figures(
         )
         save_figure(fig, outdir / "bound_heatmap.png", dpi=110)
     if grid.seeds:
-        fig = sweep_figures.measure_histograms(
-            {m: results[m] for m in ("ultimate_bound", "rms_error", "peak_torque")}, Status.is_ok(status), title
-        )
+        fig = sweep_figures.sample_histograms(results, title)
         save_figure(fig, outdir / "histograms.png", dpi=110)

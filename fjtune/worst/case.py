@@ -91,7 +91,7 @@ def with_box_delays(settings: SimSettings, base: SimParams, ranges: Ranges) -> S
     """``settings`` with a delay buffer that holds every delay of the box."""
     tops = [float(max(r)) for r in (ranges.tau1, ranges.tau2) if r is not None]
     longest = max([float(np.max(np.asarray(base.plant.tau))), *tops])
-    return dataclasses.replace(settings, tau_max=max(settings.tau_max or 0.0, longest))
+    return dataclasses.replace(settings, tau_max=max(settings.tau_max, longest))
 
 
 @dataclasses.dataclass(frozen=True)

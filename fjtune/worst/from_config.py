@@ -1,20 +1,18 @@
 """The worst-case search's config edge: ``worst.*`` into a :class:`.case.Search`, checked once
 with errors that name the config's keys (``worst.step``) where the library names its fields
 (``search.step``), the checks that need the experiment (the grid the stand-in is sampled on,
-the model's validity over the box), the search's settings and step control, and the overrides
+the model's validity over the box), the search's step control, and the overrides
 that replay a plant found. The rest of :mod:`fjtune.worst` never reads the config.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 from jaxtyping import Float
 
-from ..config import Config, auto_step, delay_bounds, gains_of, step_control_from
+from ..config import Config, auto_step, gains_of, step_control_from
 from ..errors import FjtuneError
-from ..sim.params import GAIN_NAMES, SimParams, SimSettings
+from ..sim.params import GAIN_NAMES, SimParams
 from ..sim.problem import Problem
 from ..sim.uncertainty import box_from, check_valid
 from .case import Search, WorstCase, worst_case
@@ -42,9 +40,9 @@ def search_from(cfg: Config, key: str = "worst") -> Search:
         raise FjtuneError(rename(e.key), e.value, rename(e.allowed)) from None
 
 
-def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
+def validate(cfg: Config, problem: Problem, key: str = "worst") -> Search:
     """Every worst.* value, and the box: its ranges (``fjtune.config.validate`` checked lo <= hi)
-    and the model's validity over it; returns the ascent's iterations. FjtuneError on bad input."""
+    and the model's validity over it; returns the search. FjtuneError on bad input."""
     w = cfg.worst
     search = search_from(cfg, key)
     grid = cfg.sim.save_every if auto_step(cfg) else cfg.sim.dt  # every step of the search divides it
@@ -60,14 +58,7 @@ def validate(cfg: Config, problem: Problem, key: str = "worst") -> int:
     check_valid(problem.robot, problem.params, cfg.montecarlo)
     if not box_from(problem.robot, problem.params, cfg.montecarlo).size:
         raise FjtuneError("montecarlo", "ranges", "leave nothing uncertain: every range is a point (widen one)")
-    return search.iterations
-
-
-def search_settings(cfg: Config, problem: Problem) -> SimSettings:
-    """The problem's settings with a delay buffer that holds every delay of the box."""
-    if cfg.sim.tau_max is not None:
-        return problem.settings
-    return dataclasses.replace(problem.settings, tau_max=max(delay_bounds(cfg, drawn=True)))
+    return search
 
 
 def worst_case_of(
@@ -80,14 +71,14 @@ def worst_case_of(
     progress: bool = False,
 ) -> WorstCase:
     """:func:`.case.worst_case` of ``problem`` as ``cfg`` configures it (worst.*, the
-    montecarlo.* ranges, the seed, sim.*'s step control verified and memory budget)."""
-    validate(cfg, problem)
+    montecarlo.* ranges, the seed, sim.*'s step control verified and memory budget; the delay
+    buffer widened to the box's delays unless sim.tau_max sets it)."""
     return worst_case(
         problem,
-        search_from(cfg),
+        validate(cfg, problem),
         cfg.montecarlo,
         seed=cfg.seed,
-        settings=search_settings(cfg, problem),
+        settings=problem.settings if cfg.sim.tau_max is not None else None,
         step=step_control_from(cfg, verify_default=True),
         memory_budget_mb=cfg.sim.memory_budget_mb,
         gains=gains,
